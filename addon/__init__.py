@@ -1,0 +1,25 @@
+"""Epipole's Blender side: panels, operators and properties around the ``solver`` package.
+
+The extension's root package (``bl_ext.<repo>.epipole``) re-exports ``register`` and
+``unregister`` from here. Each concern lives in its own module ending in
+``register, unregister = bpy.utils.register_classes_factory(classes)``; this module only
+registers them in order and unregisters them in reverse.
+
+Registering must stay cheap (well under 100 ms): nothing here or in the modules below
+imports SciPy or the solver at module level; ``dependencies`` imports them on first use.
+"""
+
+from . import panels
+
+# Registration order; unregistered in reverse.
+_modules = (panels,)
+
+
+def register():
+    for module in _modules:
+        module.register()
+
+
+def unregister():
+    for module in reversed(_modules):
+        module.unregister()

@@ -1,0 +1,58 @@
+"""The checkout loaded as an extension (``bl_ext.dev.epipole``): register, panel, unregister."""
+
+import tomllib
+from types import SimpleNamespace
+
+from addon_helpers import DEV_ADDON, REPO_ROOT, disable_addon, enable_addon
+
+# The issue's budget for registering. Measured (bpy 4.5 and 5.0): register() ~25 us, the whole
+# enable (importing the add-on's modules, then register) 12-30 ms.
+REGISTER_BUDGET_S = 0.100
+
+
+def manifest_version():
+    with open(REPO_ROOT / "blender_manifest.toml", "rb") as fh:
+        return tomllib.load(fh)["version"]
+
+
+def test_panel_is_registered_in_the_viewport_sidebar(bpy, dev_addon):
+    panel = bpy.types.EPIPOLE_PT_main
+    assert (panel.bl_space_type, panel.bl_region_type, panel.bl_category) == ("VIEW_3D", "UI", "Epipole")
+    assert DEV_ADDON in bpy.context.preferences.addons
+
+
+def test_panel_draws_version_from_manifest(bpy, dev_addon):
+    labels = []
+    layout = SimpleNamespace(label=lambda text="", **_: labels.append(text))
+    bpy.types.EPIPOLE_PT_main.draw(SimpleNamespace(layout=layout), bpy.context)
+    assert labels == [f"Epipole {manifest_version()}", "No project yet"]
+
+
+def test_solver_is_the_sibling_package(dev_addon):
+    import importlib
+
+    dependencies = importlib.import_module(f"{DEV_ADDON}.addon.dependencies")
+    solver = dependencies.solver_module()
+    assert solver.__name__ == f"{DEV_ADDON}.solver"
+    assert hasattr(solver, "Camera") and hasattr(solver, "SolverError")
+
+
+def test_disable_unregisters_and_enable_registers_again(bpy, dev_addon):
+    for _ in range(2):
+        disable_addon(DEV_ADDON)
+        assert not hasattr(bpy.types, "EPIPOLE_PT_main")
+        assert DEV_ADDON not in bpy.context.preferences.addons
+        enable_addon(DEV_ADDON)
+        assert hasattr(bpy.types, "EPIPOLE_PT_main")
+        assert DEV_ADDON in bpy.context.preferences.addons
+
+
+def test_registering_is_fast_and_does_not_import_scipy(run_blender_script):
+    """In a fresh interpreter: enabling must not import SciPy, and registering stays in budget."""
+    result = run_blender_script("register_check.py")
+    assert result["errors"] == []
+    assert result["scipy_before"] is False
+    assert result["scipy_after_enable"] is False, "registering imported scipy: import it lazily"
+    assert result["panel_registered"] is True and result["panel_after_disable"] is False
+    assert max(result["register_s"]) < REGISTER_BUDGET_S, result["register_s"]
+    assert result["enable_s"] < REGISTER_BUDGET_S, f"enabling took {result['enable_s']:.3f} s"
