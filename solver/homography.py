@@ -56,7 +56,8 @@ def fit_homography(src, dst):
         )
     H_n = h.reshape(3, 3)
     H = np.linalg.solve(T_dst, H_n @ T_src)
-    svals = np.linalg.svd(H, compute_uv=False)
+    # judged in the normalised frames, where it does not depend on the size of the coordinates
+    svals = np.linalg.svd(H_n, compute_uv=False)
     if svals[2] <= 1e-10 * svals[0]:
         raise DegenerateInput(
             f"{func}: the fitted homography is singular (points in a degenerate layout, e.g. 3 of 4 "

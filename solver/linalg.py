@@ -15,7 +15,9 @@ def null_vector(A):
     The right singular vector of the smallest singular value; ``A`` is ``(..., m, n)`` and the
     result ``(..., n)``. Also returns the singular values so callers can judge the rank.
     """
-    _, s, vt = np.linalg.svd(A, full_matrices=True)
+    # Thin SVD when A is tall: the full one would also build the (m, m) left factor, which costs
+    # 100x more for a few hundred rows and is not needed; wide A needs the full V for its null space.
+    _, s, vt = np.linalg.svd(A, full_matrices=A.shape[-2] < A.shape[-1])
     return vt[..., -1, :], s
 
 
