@@ -1,0 +1,707 @@
+"""Robust estimation: RANSAC with MSAC scoring and local optimisation, batched minimal solvers.
+
+Public functions (the contract's): :func:`ransac_homography`, :func:`ransac_fundamental`,
+:func:`ransac_relative_pose`, :func:`ransac_pnp`. The lecture notes fit models to clean data
+only (least squares, 5.2); robust estimation is the standard method beyond them (Fischler &
+Bolles 1981; Hartley & Zisserman 4.7). Each one is the loop of :func:`run_ransac` with a
+problem description (:class:`RobustProblem`):
+
+* **Sampling**: minimal samples drawn uniformly without replacement from
+  ``numpy.random.default_rng(seed)``, so a seed gives the same result every run; many samples
+  are drawn and solved at once (stacked linear algebra, :mod:`.minimal`,
+  :mod:`.essential_5point`, :mod:`.pnp`), in batches growing from 16 to at most 1024 samples (fewer for many points).
+  Cheap degeneracy tests refuse samples before solving (collinear or orientation-flipped
+  4-point homography samples).
+* **Scoring**: MSAC (Torr & Zisserman 2000), the truncated quadratic
+  ``sum_i min(r_i^2, threshold^2)``. Chosen over MAGSAC++'s marginalisation over noise scales
+  because the contract gives the threshold in pixels and MSAC uses it as exactly that (an
+  inlier is a point within ``threshold`` of the model), because it costs one ``minimum`` per
+  residual in the hot loop (MAGSAC++ needs incomplete gamma functions of every residual), and
+  because its weakness, a best model decided by a hard cut, is what the local optimisation and
+  the re-weighted final fit below remove: on the real homography pairs the result is as good
+  as OpenCV's ``USAC_MAGSAC`` (see ``bench/robust.py``).
+* **Preview**: once a model is known, every new hypothesis is first scored on a random
+  subset of 32 points and only those whose support there could match the best so far are
+  scored on all points (:func:`_preview`).
+* **Adaptive stopping**: after every batch the number of samples needed for ``confidence`` is
+  ``log(1 - confidence) / log(1 - w^m)`` with ``w`` the inlier ratio of the best model so far
+  and ``m`` the sample size (Hartley & Zisserman eq. 4.18), bounded by ``min_iterations`` and
+  ``max_iterations`` (samples drawn, degenerate ones included).
+* **Local optimisation** (LO-RANSAC, Chum, Matas & Kittler 2003, in the "LO+" form of Lebeda,
+  Matas & Chum 2012): whenever a batch yields a new best model, a few non-minimal samples of
+  its inliers are fitted by least squares (inner RANSAC; homography and fundamental matrix),
+  then each candidate is re-fitted on its inliers with a threshold shrinking from 2x to 1x the
+  threshold (iterated least squares); the best MSAC score wins.
+* **Final fit**: least squares on all inliers, repeated until the inlier set is stable. The
+  least-squares fits are re-weighted so they minimise the geometric error the threshold is
+  about, not the algebraic one: the DLT rows of a pair are divided by the pair's third
+  homogeneous coordinate ``w_i`` (the algebraic residual is ``w_i`` times the transfer
+  error), the 8-point rows by the Sampson denominator; the essential matrix and the pose are
+  refined by Gauss-Newton / Levenberg-Marquardt on the Sampson / reprojection error itself.
+
+Errors: :class:`~.errors.NotEnoughData` below the minimal sample (or when no model has enough
+inliers: at least ``min(N, 2 m)`` by default, so that more than a minimal sample agrees),
+:class:`~.errors.InvalidInput` for NaN, bad shapes or options, :class:`~.errors.DegenerateInput`
+when no sample gives a model at all, :class:`~.errors.Cancelled` from the ``cancel`` callback.
+"""
+
+from dataclasses import dataclass
+from collections.abc import Callable
+
+import numpy as np
+
+from .errors import Cancelled, CheiralityError, DegenerateInput, InvalidInput, NotEnoughData
+from .essential import cheirality_counts, decompose_essential, normalized_coordinates
+from .essential_5point import essential_5point_batch
+from .linalg import hartley_normalization, homogeneous, normalize_sign_frobenius, skew
+from .minimal import fundamental_7point_batch, homography_4point_batch, sample_orientation_ok
+from .pnp import _check_K, bearing_vectors, p3p_batch, pose_residuals_squared, refine_pose
+from .so3 import rotation_from_vector
+from .validation import as_matrix, as_point_pairs, as_points
+
+DEFAULT_MAX_ITERATIONS = 10000
+_FIRST_BATCH = 16
+_MAX_BATCH = 1024
+_MAX_RESIDUALS_PER_BATCH = 2_000_000  # (models x points) of one scoring step: ~16 MB of float64
+_LO_INNER = 10  # inner RANSAC samples per local optimisation (Lebeda et al. use 10-20)
+_LO_STEPS = 3  # iterated least squares: threshold from _LO_MULT x to 1 x in this many steps
+_LO_MULT = 2.0
+_FINAL_STEPS = 10
+_PREVIEW = 32  # points of the preview subset (see _preview)
+
+
+@dataclass
+class RobustProblem:
+    """What :func:`run_ransac` needs to know about one kind of model.
+
+    ``solve(samples (B, m) int) -> (models (K, ...), owner (K,))``: minimal solutions;
+    ``residuals(models (K, ...), idx=all) -> (K, len(idx))`` squared errors in pixels^2 of the
+    points ``idx`` (``inf``/NaN for "no fit"); ``refit(mask (N,) bool, model) -> model or
+    None``: least squares on the masked points starting from (or weighted by) ``model``;
+    ``refit_batch(masks (K, N) bool, model) -> models (K', ...)`` optional, the same for many
+    point sets at once (the inner samples of the local optimisation); ``sample_ok(samples) ->
+    (B,) bool`` optional. ``what`` names the model and ``unit`` the data in messages.
+    """
+
+    func: str
+    what: str
+    unit: str
+    n: int
+    sample_size: int
+    solve: Callable
+    residuals: Callable
+    refit: Callable
+    refit_min: int
+    models_per_sample: int = 1
+    sample_ok: Callable | None = None
+    lo_inner: int = _LO_INNER
+    refit_batch: Callable | None = None
+
+
+@dataclass
+class RansacResult:
+    """Outcome of :func:`run_ransac`: the model, its inlier mask, MSAC cost, samples drawn."""
+
+    model: np.ndarray
+    inliers: np.ndarray
+    cost: float
+    iterations: int
+
+
+def iterations_needed(inlier_ratio, sample_size, confidence):
+    """Samples needed to draw one all-inlier sample with probability ``confidence`` (H&Z 4.18)."""
+    p_good = inlier_ratio**sample_size
+    if p_good <= 0.0:
+        return np.inf
+    if p_good >= 1.0:
+        return 1
+    return int(np.ceil(np.log(1.0 - confidence) / np.log1p(-p_good)))
+
+
+def draw_samples(rng, n, m, count):
+    """``(count, m)`` index samples without repetition inside a sample, uniform over subsets."""
+    if n <= 4 * m:
+        # few points: a random permutation prefix per sample (argpartition needs kth < n)
+        keys = rng.random((count, n))
+        return np.argsort(keys, axis=1)[:, :m] if m == n else np.argpartition(keys, m - 1, axis=1)[:, :m]
+    samples = rng.integers(0, n, size=(count, m))
+    while True:  # redraw samples with a repeated index (rare for n >> m)
+        srt = np.sort(samples, axis=1)
+        dup = (srt[:, 1:] == srt[:, :-1]).any(axis=1)
+        if not dup.any():
+            return samples
+        samples[dup] = rng.integers(0, n, size=(int(dup.sum()), m))
+
+
+def _msac_cost(r2, thr2):
+    """Truncated quadratic cost per model, ``(K,)``; NaN residuals count as outliers."""
+    return np.fmin(r2, thr2).sum(axis=-1)
+
+
+def _preview(problem, models, best_ratio, thr2, rng):
+    """The models worth scoring on all points: those whose support on a random subset of
+    ``_PREVIEW`` points is compatible with an inlier ratio at least ``best_ratio`` (the bail-out
+    test of Capel 2005 / the T(d,d) pre-test of Chum & Matas 2002, vectorised). The cut is the
+    binomial mean less 3 standard deviations (less one point), so a model as good as the best
+    so far is dropped with probability below about 0.3 %; dropping one only costs iterations,
+    never accuracy. Most hypotheses from contaminated samples fail it, which saves most of the
+    residual evaluations when outliers are many.
+    """
+    subset = rng.choice(problem.n, _PREVIEW, replace=False)
+    counts = (problem.residuals(models, subset) < thr2).sum(axis=1)
+    mean = best_ratio * _PREVIEW
+    cut = mean - 3.0 * np.sqrt(mean * (1.0 - best_ratio)) - 1.0
+    return models[counts >= cut]
+
+
+def _local_optimization(problem, model, cost, thr2, rng):
+    """LO+ of Lebeda et al. 2012 around a new best ``model``; returns the best (model, cost)."""
+    best_model, best_cost = model, cost
+    r2 = problem.residuals(model[None])[0]
+    inliers = np.flatnonzero(r2 < thr2)
+    if problem.lo_inner and len(inliers) > 2 * problem.refit_min:
+        # inner RANSAC: least squares on random halves (at most 7 m points) of the inliers
+        size = max(problem.refit_min, min(len(inliers) // 2, 7 * problem.sample_size))
+        picks = np.argsort(rng.random((problem.lo_inner, len(inliers))), axis=1)[:, :size]
+        masks = np.zeros((problem.lo_inner, problem.n), dtype=bool)
+        masks[np.arange(problem.lo_inner)[:, None], inliers[picks]] = True
+        if problem.refit_batch is not None:
+            candidates = problem.refit_batch(masks, model)
+        else:
+            candidates = [c for c in (problem.refit(mk, model) for mk in masks) if c is not None]
+            candidates = np.array(candidates) if candidates else np.empty((0,) + model.shape)
+        if len(candidates):
+            costs = _msac_cost(problem.residuals(candidates), thr2)
+            k = int(np.argmin(costs))
+            if costs[k] < best_cost:
+                best_model, best_cost = candidates[k], float(costs[k])
+                r2 = problem.residuals(best_model[None])[0]
+    # iterated least squares with a shrinking threshold, from the best so far (Lebeda et al. run
+    # it from every inner sample; from the best one only costs a tenth and loses nothing measurable)
+    current = best_model
+    for mult in np.linspace(_LO_MULT, 1.0, _LO_STEPS):
+        mask = r2 < mult * mult * thr2
+        if mask.sum() < problem.refit_min:
+            break
+        current = problem.refit(mask, current)
+        if current is None:
+            break
+        r2 = problem.residuals(current[None])[0]
+        c = float(_msac_cost(r2, thr2))
+        if c < best_cost:
+            best_model, best_cost = current, c
+    return best_model, best_cost
+
+
+def _final_fit(problem, model, thr2):
+    """Least squares on all inliers, repeated until the inlier set no longer changes."""
+    mask = problem.residuals(model[None])[0] < thr2
+    for _ in range(_FINAL_STEPS):
+        if mask.sum() < problem.refit_min:
+            break
+        new = problem.refit(mask, model)
+        if new is None:
+            break
+        new_mask = problem.residuals(new[None])[0] < thr2
+        if new_mask.sum() < 0.9 * mask.sum():
+            break  # the fit moved away from its own support: keep the RANSAC model
+        model = new
+        if np.array_equal(new_mask, mask):
+            break
+        mask = new_mask
+    return model, problem.residuals(model[None])[0] < thr2
+
+
+def _check_options(func, threshold, confidence, max_iterations, min_iterations):
+    threshold = float(threshold)
+    if not (np.isfinite(threshold) and threshold > 0):
+        raise InvalidInput(f"{func}: threshold must be a positive number of pixels, got {threshold}")
+    confidence = float(confidence)
+    if not (0.0 < confidence < 1.0):
+        raise InvalidInput(f"{func}: confidence must be between 0 and 1 (exclusive), got {confidence}")
+    if int(max_iterations) < 1 or int(min_iterations) < 0:
+        raise InvalidInput(f"{func}: max_iterations must be >= 1 and min_iterations >= 0")
+    return threshold, confidence, int(max_iterations), int(min_iterations)
+
+
+def run_ransac(problem, threshold, confidence=0.999, seed=0, *, max_iterations=DEFAULT_MAX_ITERATIONS,
+               min_iterations=0, local_optimization=True, min_inliers=None, progress=None, cancel=None):
+    """The RANSAC loop of the module docstring on ``problem``; returns a :class:`RansacResult`.
+
+    ``threshold`` in pixels (compared with the square root of ``problem.residuals``);
+    ``progress(fraction, message)`` is called after every batch, ``cancel()`` polled there
+    (raising :class:`~.errors.Cancelled` when it returns true).
+    """
+    # residuals of wild hypotheses overflow or divide by zero by design (they become inf and
+    # count as outliers): silence that once here instead of in every inner function
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        return _run_ransac(problem, threshold, confidence, seed, max_iterations, min_iterations,
+                           local_optimization, min_inliers, progress, cancel)
+
+
+def _run_ransac(problem, threshold, confidence, seed, max_iterations, min_iterations, local_optimization,
+                min_inliers, progress, cancel):
+    func = problem.func
+    threshold, confidence, max_iterations, min_iterations = _check_options(
+        func, threshold, confidence, max_iterations, min_iterations)
+    n, m = problem.n, problem.sample_size
+    thr2 = threshold * threshold
+    rng = np.random.default_rng(seed)
+    batch_cap = int(np.clip(_MAX_RESIDUALS_PER_BATCH // max(1, n * problem.models_per_sample), 8, _MAX_BATCH))
+    best_model, best_cost, best_count = None, np.inf, 0
+    needed, drawn, batch = max_iterations, 0, _FIRST_BATCH
+    while drawn < min(max_iterations, max(needed, min_iterations)):
+        target = min(max_iterations, max(needed, min_iterations))
+        count = int(min(batch, batch_cap, target - drawn))
+        batch *= 2
+        samples = draw_samples(rng, n, m, count)
+        drawn += count
+        if problem.sample_ok is not None:
+            samples = samples[problem.sample_ok(samples)]
+        if len(samples):
+            models, _ = problem.solve(samples)
+            if len(models) and best_count and n > 2 * _PREVIEW:
+                models = _preview(problem, models, best_count / n, thr2, rng)
+            if len(models):
+                r2 = problem.residuals(models)
+                costs = _msac_cost(r2, thr2)
+                k = int(np.argmin(costs))
+                if costs[k] < best_cost:
+                    best_model, best_cost = models[k], float(costs[k])
+                    if local_optimization:
+                        best_model, best_cost = _local_optimization(problem, best_model, best_cost, thr2, rng)
+                    best_count = int((problem.residuals(best_model[None])[0] < thr2).sum())
+                    needed = iterations_needed(best_count / n, m, confidence)
+        if progress is not None:
+            progress(min(1.0, drawn / max(1, min(max_iterations, max(needed, min_iterations)))),
+                     f"{func}: {drawn} samples, best {best_count} of {n} {problem.unit} agree")
+        if cancel is not None and cancel():
+            raise Cancelled(f"{func}: cancelled after {drawn} samples")
+    if best_model is None:
+        raise DegenerateInput(
+            f"{func}: none of the {drawn} samples of the {n} {problem.unit} gave {problem.what} (the points "
+            "are degenerate: all on one line, repeated, or the matches are all wrong); "
+            "mark points spread over the image"
+        )
+    model, inliers = _final_fit(problem, best_model, thr2)
+    required = min(n, 2 * m) if min_inliers is None else int(min_inliers)
+    if inliers.sum() < required:
+        raise NotEnoughData(
+            f"{func}: only {int(inliers.sum())} of {n} {problem.unit} agree on {problem.what} within "
+            f"{threshold:g} px (at least {required} needed); check the marks or raise the threshold"
+        )
+    return RansacResult(model, inliers, float(_msac_cost(problem.residuals(model[None])[0], thr2)), drawn)
+
+
+def _normalized(points, name, func):
+    try:
+        return hartley_normalization(points)
+    except DegenerateInput as exc:
+        raise DegenerateInput(f"{func}: {name}: {exc}") from None
+
+
+def _check_count(func, n, needed, unit, why=""):
+    if n < needed:
+        raise NotEnoughData(f"{func} needs {needed} {unit}{why}, got {n}")
+
+
+# ---------------------------------------------------------------------------------------------
+# homography
+
+
+def _homography_problem(src, dst, func):
+    n = len(src)
+    src_n, T_s = _normalized(src, "src", func)
+    dst_n, T_d = _normalized(dst, "dst", func)
+    T_d_inv = np.linalg.inv(T_d)
+    T_s_inv = np.linalg.inv(T_s)
+    scale_s, scale_d = 1.0 / T_s[0, 0], 1.0 / T_d[0, 0]  # pixels per normalised unit
+    src_h = homogeneous(src)
+    src_nh = homogeneous(src_n)
+    ss = (src_nh[:, :, None] * src_nh[:, None, :]).reshape(n, 1, 9)  # s_i s_i^T, for the normal matrices
+
+    def to_pixels(H_n):
+        H = T_d_inv @ H_n @ T_s
+        return H / np.linalg.norm(H, axis=(-2, -1), keepdims=True)
+
+    def solve(samples):
+        H_n, owner = homography_4point_batch(src_n[samples], dst_n[samples])
+        return to_pixels(H_n), owner
+
+    def sample_ok(samples):
+        return sample_orientation_ok(src_n[samples], dst_n[samples])
+
+    def residuals(H, idx=slice(None)):
+        p = H @ src_h[idx].T  # (K, 3, N)
+        w = p[:, 2]
+        d = dst[idx]
+        r2 = (p[:, 0] / w - d[:, 0]) ** 2 + (p[:, 1] / w - d[:, 1]) ** 2  # errstate: run_ransac
+        return np.where(np.isfinite(r2), r2, np.inf)
+
+    def refit_batch(masks, H):
+        # Sampson-weighted DLT (iteratively re-weighted): the algebraic residual e_i = A_i h of
+        # a pair (eq. 38-39) is weighted by (J_i J_i^T)^-1, J_i = de_i / d(x, y, x', y') at the
+        # current H in *pixels*, so sum e_i^T (J_i J_i^T)^-1 e_i is the first-order geometric
+        # error of the pairs with noise in both images (Hartley & Zisserman 4.2.6). With noise
+        # in dst only it reduces to the transfer error (weights 1 / w_i^2). The normal matrix
+        # sum A_i^T W_i A_i has 3 x 3 blocks sum c_i s_i s_i^T (s_i = (x, y, 1)), for 6 weights
+        # c_i per pair, so one (K, N) @ (N, 54) product gives the K matrices at once.
+        H_n = T_d @ H @ T_s_inv
+        H_n = H_n / np.linalg.norm(H_n)
+        x_d, y_d = dst_n[:, 0], dst_n[:, 1]
+        w = src_nh @ H_n[2]
+        a0 = (H_n[0, 0] - x_d * H_n[2, 0]) * scale_s
+        b0 = (H_n[0, 1] - x_d * H_n[2, 1]) * scale_s
+        a1 = (H_n[1, 0] - y_d * H_n[2, 0]) * scale_s
+        b1 = (H_n[1, 1] - y_d * H_n[2, 1]) * scale_s
+        wd2 = (w * scale_d) ** 2
+        j00, j01, j11 = a0 * a0 + b0 * b0 + wd2, a0 * a1 + b0 * b1, a1 * a1 + b1 * b1 + wd2
+        det = j00 * j11 - j01 * j01
+        if not (np.isfinite(det).all() and (det > 1e-12 * np.abs(det).max()).all()):
+            w11, w12, w22 = np.ones(n), np.zeros(n), np.ones(n)
+        else:
+            w11, w12, w22 = j11 / det, -j01 / det, j00 / det
+        coef = np.stack([w11, w12, w22, w11 * x_d + w12 * y_d, w12 * x_d + w22 * y_d,
+                         w11 * x_d * x_d + 2 * w12 * x_d * y_d + w22 * y_d * y_d], axis=1)
+        blocks = (masks.astype(float) @ (coef[:, :, None] * ss).reshape(n, 54)).reshape(-1, 6, 3, 3)
+        M = np.zeros((len(masks), 9, 9))
+        M[:, :3, :3] = blocks[:, 0]
+        M[:, :3, 3:6] = M[:, 3:6, :3] = blocks[:, 1]
+        M[:, 3:6, 3:6] = blocks[:, 2]
+        M[:, :3, 6:] = M[:, 6:, :3] = -blocks[:, 3]
+        M[:, 3:6, 6:] = M[:, 6:, 3:6] = -blocks[:, 4]
+        M[:, 6:, 6:] = blocks[:, 5]
+        vals, vecs = np.linalg.eigh(M)
+        H_new = to_pixels(vecs[:, :, 0].reshape(-1, 3, 3))  # unit Frobenius norm
+        ok = (vals[:, 1] > 1e-14 * vals[:, -1]) & np.isfinite(H_new).all(axis=(1, 2))
+        ok &= np.abs(np.linalg.det(H_new)) > 1e-15
+        return H_new[ok]
+
+    def refit(mask, H):
+        H_new = refit_batch(mask[None], H)
+        return H_new[0] if len(H_new) else None
+
+    return RobustProblem(func, "a homography", "point pairs", n, 4, solve, residuals, refit, refit_min=5,
+                         sample_ok=sample_ok, refit_batch=refit_batch)
+
+
+def ransac_homography(src, dst, threshold=3.0, confidence=0.999, seed=0, *, max_iterations=DEFAULT_MAX_ITERATIONS,
+                      min_iterations=0, local_optimization=True, min_inliers=None, progress=None, cancel=None):
+    """Robust homography ``H (3, 3)``, ``dst ~ H @ [src; 1]``, and its inlier mask ``(N,) bool``.
+
+    ``src, dst (N, 2)`` pixels, ``N >= 4``. ``threshold`` (pixels) bounds the one-sided
+    transfer error ``|dst - H(src)|`` of an inlier (:func:`~.homography.transfer_error`).
+    ``H`` is normalised as the contract says (``||H||_F = 1``, largest entry positive). See the
+    module docstring for the method and the keyword options; ``min_inliers`` (default
+    ``min(N, 8)``) is the support below which :class:`~.errors.NotEnoughData` is raised.
+    """
+    func = "ransac_homography"
+    src, dst = as_point_pairs(src, dst, 2, 2, ("src", "dst"), func=func, min_count=4)
+    problem = _homography_problem(src, dst, func)
+    result = run_ransac(problem, threshold, confidence, seed, max_iterations=max_iterations,
+                        min_iterations=min_iterations, local_optimization=local_optimization,
+                        min_inliers=min_inliers, progress=progress, cancel=cancel)
+    return normalize_sign_frobenius(result.model), result.inliers
+
+
+# ---------------------------------------------------------------------------------------------
+# fundamental matrix
+
+
+def _sampson_squared(F, h1, h2):
+    """Squared Sampson distances ``(K, N)`` in pixels of models ``F (K, 3, 3)`` for homogeneous
+    pixels ``h1, h2 (N, 3)``; ``inf`` where undefined (a pair exactly at both epipoles)."""
+    Fx1 = F @ h1.T  # (K, 3, N): batched matmul, far faster than the equivalent einsum
+    Ftx2 = np.swapaxes(F, 1, 2) @ h2.T
+    num = (Fx1 * h2.T).sum(axis=1)
+    den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
+    r2 = num * num / den  # 0/0 at an epipole: NaN, made inf (errstate set by run_ransac)
+    return np.where(np.isfinite(r2), r2, np.inf)
+
+
+def _fundamental_problem(x1, x2, func):
+    n = len(x1)
+    n1, T1 = _normalized(x1, "x1", func)
+    n2, T2 = _normalized(x2, "x2", func)
+    h1, h2 = homogeneous(x1), homogeneous(x2)
+    hn1, hn2 = homogeneous(n1), homogeneous(n2)
+
+    def to_pixels(F_n):
+        F = np.swapaxes(T2, -1, -2) @ F_n @ T1
+        return F / np.linalg.norm(F, axis=(-2, -1), keepdims=True)
+
+    def solve(samples):
+        F_n, owner = fundamental_7point_batch(n1[samples], n2[samples])
+        return to_pixels(F_n), owner
+
+    def residuals(F, idx=slice(None)):
+        return _sampson_squared(F, h1[idx], h2[idx])
+
+    def refit_batch(masks, F):
+        # 8-point rows divided by the Sampson denominator of the current F: the weighted
+        # algebraic error is then the Sampson error (iteratively re-weighted least squares)
+        Fx1 = h1 @ F.T
+        Ftx2 = h2 @ F
+        den = np.sqrt(Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2)
+        if not (np.isfinite(den).all() and (den > 1e-8 * den.max()).all()):
+            den = np.ones(n)
+        A = (hn2[:, :, None] * hn1[:, None, :]).reshape(n, 9) / den[:, None]
+        M = (masks.astype(float) @ (A[:, :, None] * A[:, None, :]).reshape(n, 81)).reshape(-1, 9, 9)
+        vals, vecs = np.linalg.eigh(M)  # normal equations: 9 x 9, cheaper than the SVD of A
+        u, s, vt = np.linalg.svd(vecs[:, :, 0].reshape(-1, 3, 3))
+        s[:, 2] = 0.0  # rank 2 (notes 5.3.2)
+        F_new = to_pixels((u * s[:, None, :]) @ vt)
+        ok = (vals[:, 1] > 1e-14 * vals[:, -1]) & (s[:, 1] > 1e-9 * s[:, 0]) & np.isfinite(F_new).all(axis=(1, 2))
+        return F_new[ok]
+
+    def refit(mask, F):
+        F_new = refit_batch(mask[None], F)
+        return F_new[0] if len(F_new) else None
+
+    return RobustProblem(func, "a fundamental matrix", "point pairs", n, 7, solve, residuals, refit, refit_min=8,
+                         models_per_sample=3, refit_batch=refit_batch)
+
+
+def ransac_fundamental(x1, x2, threshold=1.0, confidence=0.999, seed=0, *, max_iterations=DEFAULT_MAX_ITERATIONS,
+                       min_iterations=0, local_optimization=True, min_inliers=None, progress=None, cancel=None):
+    """Robust fundamental matrix ``F (3, 3)``, ``x2^T F x1 = 0``, and its inlier mask ``(N,) bool``.
+
+    ``x1, x2 (N, 2)`` pixels, ``N >= 8`` (7 pairs leave up to three exact solutions). An
+    inlier has Sampson distance below ``threshold`` pixels: the square root of the Sampson
+    error, ``|x2^T F x1| / sqrt((F x1)_1^2 + (F x1)_2^2 + (F^T x2)_1^2 + (F^T x2)_2^2)``, as
+    :func:`~.fundamental.sampson_distance` (the first-order distance of the pair to the nearest
+    pair that fits ``F`` exactly, in the joint 4-D pixel space). Minimal samples: 7 points
+    (:func:`~.minimal.fundamental_7point_batch`); refits: re-weighted normalised 8-point with
+    rank 2 enforced. ``F`` is normalised (``||F||_F = 1``, largest entry positive).
+    ``min_inliers`` defaults to ``min(N, 14)``. A planar scene or a pure rotation make ``F``
+    ambiguous; that is not detected here (compare with :func:`ransac_homography`).
+    """
+    func = "ransac_fundamental"
+    x1, x2 = as_point_pairs(x1, x2, 2, 2, ("x1", "x2"), func=func, min_count=0)
+    _check_count(func, len(x1), 8, "point pairs", " (7 leave up to three solutions)")
+    problem = _fundamental_problem(x1, x2, func)
+    result = run_ransac(problem, threshold, confidence, seed, max_iterations=max_iterations,
+                        min_iterations=min_iterations, local_optimization=local_optimization,
+                        min_inliers=min_inliers, progress=progress, cancel=cancel)
+    return normalize_sign_frobenius(result.model), result.inliers
+
+
+# ---------------------------------------------------------------------------------------------
+# essential matrix and relative pose
+
+
+def _sampson_and_jacobian(F, h1, h2):
+    """Signed Sampson residuals ``r (N,)`` of one ``F`` and their derivatives ``dr/dF (N, 9)``."""
+    Fx1 = h1 @ F.T
+    Ftx2 = h2 @ F
+    num = np.einsum("ni,ni->n", h2, Fx1)
+    a, b, c, e = Fx1[:, 0], Fx1[:, 1], Ftx2[:, 0], Ftx2[:, 1]
+    d = np.sqrt(a * a + b * b + c * c + e * e)
+    d = np.where(d > 1e-300, d, 1e-300)
+    r = num / d
+    # dn/dF = h2 h1^T; d(d)/dF from a = F[0] h1, b = F[1] h1, c = F[:, 0] h2, e = F[:, 1] h2
+    dd = np.zeros((len(h1), 3, 3))
+    dd[:, 0, :] += a[:, None] * h1
+    dd[:, 1, :] += b[:, None] * h1
+    dd[:, :, 0] += c[:, None] * h2
+    dd[:, :, 1] += e[:, None] * h2
+    J = h2[:, :, None] * h1[:, None, :] / d[:, None, None] - (num / d**3)[:, None, None] * dd
+    return r, J.reshape(-1, 9)
+
+
+def _pose_of_essential(E):
+    """One ``(R, t)`` with ``E ~ [t]x R`` (any of the four: they give the same ``E`` up to sign)."""
+    u, _, vt = np.linalg.svd(E)
+    if np.linalg.det(u) < 0:
+        u[:, 2] = -u[:, 2]
+    if np.linalg.det(vt) < 0:
+        vt[2] = -vt[2]
+    W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    return u @ W @ vt, u[:, 2].copy()
+
+
+def refine_essential_sampson(E, x1, x2, K1, K2, weights=None, iterations=8):
+    """Gauss-Newton (Levenberg-Marquardt damped) on the Sampson error in pixels over essential
+    matrices ``E = [t]x R``, from ``E``: 5 parameters, an update ``exp([w]x) R`` and ``t`` moved
+    in its tangent plane and re-normalised. ``weights (N,)`` (0 drops a pair). Analytic
+    derivatives of the residuals in ``F = K2^-T E K1^-1``, chained with the 9 x 5 derivative of
+    ``F`` in the parameters (by central differences on the 3 x 3 matrix, no per-point cost).
+    The vectorised, scipy-free counterpart of :func:`~.essential.refine_essential`, cheap enough
+    to run inside the RANSAC loop. Returns the unit-norm ``E``.
+    """
+    K1_inv, K2_inv = np.linalg.inv(K1), np.linalg.inv(K2)
+    w = np.ones(len(x1)) if weights is None else np.asarray(weights, dtype=np.float64)
+    keep = w > 0
+    h1, h2, sw = homogeneous(x1[keep]), homogeneous(x2[keep]), np.sqrt(w[keep])
+    R0, t0 = _pose_of_essential(E)
+    basis = np.linalg.svd(t0[None, :])[2][1:]  # (2, 3), orthonormal, orthogonal to t0
+
+    def F_of(p, R, t, basis):
+        tt = t + p[3:] @ basis
+        Ep = skew(tt / np.linalg.norm(tt)) @ rotation_from_vector(p[:3]) @ R
+        return K2_inv.T @ Ep @ K1_inv
+
+    def cost_of(F):
+        r, _ = _sampson_and_jacobian(F / np.linalg.norm(F), h1, h2)
+        return float(((sw * r) ** 2).sum())
+
+    R, t = R0, t0
+    F = F_of(np.zeros(5), R, t, basis)
+    cost = cost_of(F)
+    mu = 1e-3
+    for _ in range(iterations):
+        scale = np.linalg.norm(F)
+        r, J_F = _sampson_and_jacobian(F / scale, h1, h2)
+        dF = np.empty((9, 5))
+        step_size = 1e-6
+        for j in range(5):
+            dp = np.zeros(5)
+            dp[j] = step_size
+            dF[:, j] = ((F_of(dp, R, t, basis) - F_of(-dp, R, t, basis)) / (2 * step_size * scale)).ravel()
+        J = (J_F @ dF) * sw[:, None]
+        res = r * sw
+        A, g = J.T @ J, J.T @ res
+        improved = False
+        for _ in range(8):
+            try:
+                p = -np.linalg.solve(A + mu * np.diag(np.diag(A) + 1e-15), g)
+            except np.linalg.LinAlgError:
+                mu *= 10
+                continue
+            F_new = F_of(p, R, t, basis)
+            new_cost = cost_of(F_new)
+            if new_cost < cost:
+                rel = (cost - new_cost) / max(cost, 1e-300)
+                tt = t + p[3:] @ basis
+                R, t = rotation_from_vector(p[:3]) @ R, tt / np.linalg.norm(tt)
+                basis = np.linalg.svd(t[None, :])[2][1:]
+                F, cost, mu = F_new, new_cost, max(mu / 10, 1e-12)
+                improved = rel > 1e-10
+                break
+            mu *= 10
+        if not improved:
+            break
+    E_new = skew(t) @ R
+    return E_new / np.linalg.norm(E_new)
+
+
+def _essential_problem(x1, x2, K1, K2, func):
+    n = len(x1)
+    y1, y2 = normalized_coordinates(x1, K1), normalized_coordinates(x2, K2)
+    h1, h2 = homogeneous(x1), homogeneous(x2)
+    K1_inv, K2_inv = np.linalg.inv(K1), np.linalg.inv(K2)
+
+    def solve(samples):
+        return essential_5point_batch(y1[samples], y2[samples])
+
+    def residuals(E, idx=slice(None)):
+        # the Sampson distance in pixels of F = K2^-T E K1^-1: exact pixel units, no focal scaling
+        return _sampson_squared(K2_inv.T @ E @ K1_inv, h1[idx], h2[idx])
+
+    def refit(mask, E):
+        E_new = refine_essential_sampson(E, x1, x2, K1, K2, weights=mask.astype(float), iterations=4)
+        return E_new if np.isfinite(E_new).all() else None
+
+    return RobustProblem(func, "an essential matrix", "point pairs", n, 5, solve, residuals, refit, refit_min=6,
+                         models_per_sample=10, lo_inner=0)
+
+
+def _intrinsics(K, name, func):
+    K = as_matrix(K, (3, 3), name, func=func)
+    if abs(np.linalg.det(K)) <= 1e-12 * max(1.0, np.abs(K).max()) ** 3:
+        raise InvalidInput(f"{func}: {name} is singular ({K.tolist()}); give the camera's intrinsic matrix")
+    return K
+
+
+def ransac_relative_pose(x1, x2, K1, K2, threshold=1.0, confidence=0.999, seed=0, *,
+                         max_iterations=DEFAULT_MAX_ITERATIONS, min_iterations=0, local_optimization=True,
+                         min_inliers=None, progress=None, cancel=None):
+    """Robust relative pose ``(R, t, inliers)``: ``x2_cam = R @ x1_cam + t``, ``||t|| = 1``.
+
+    ``x1, x2 (N, 2)`` undistorted pixels of views 1 and 2, ``K1, K2`` their intrinsics,
+    ``N >= 6`` (5 pairs leave up to ten solutions). Minimal samples: the 5-point solver
+    (:mod:`.essential_5point`) on ``K^-1 x``. An inlier has Sampson distance below
+    ``threshold`` pixels for ``F = K2^-T E K1^-1``, i.e. exactly the pixel-space Sampson
+    distance of :func:`ransac_fundamental` (no approximation through a focal length). Refits
+    and the final fit minimise that error over essential matrices (Gauss-Newton,
+    :func:`refine_essential_sampson`). The pose is the decomposition of ``E``
+    (:func:`~.essential.decompose_essential`) that puts the most inliers in front of both
+    cameras; ``inliers`` is the epipolar inlier set less the pairs that triangulate behind a
+    camera. Raises :class:`~.errors.CheiralityError` if no decomposition puts more than half of
+    the epipolar inliers in front. ``min_inliers`` defaults to ``min(N, 10)``.
+    """
+    func = "ransac_relative_pose"
+    x1, x2 = as_point_pairs(x1, x2, 2, 2, ("x1", "x2"), func=func, min_count=0)
+    K1 = _intrinsics(K1, "K1", func)
+    K2 = _intrinsics(K2, "K2", func)
+    _check_count(func, len(x1), 6, "point pairs", " (5 leave up to ten solutions)")
+    problem = _essential_problem(x1, x2, K1, K2, func)
+    result = run_ransac(problem, threshold, confidence, seed, max_iterations=max_iterations,
+                        min_iterations=min_iterations, local_optimization=local_optimization,
+                        min_inliers=min_inliers, progress=progress, cancel=cancel)
+    E, inliers = result.model, result.inliers
+    y1, y2 = normalized_coordinates(x1[inliers], K1), normalized_coordinates(x2[inliers], K2)
+    candidates = decompose_essential(E)
+    counts = [cheirality_counts(R, t, y1, y2) for R, t in candidates]
+    best = int(np.argmax([c for c, _ in counts]))
+    if 2 * counts[best][0] <= int(inliers.sum()):
+        raise CheiralityError(
+            f"{func}: no relative pose puts more than half of the {int(inliers.sum())} epipolar inliers in front "
+            f"of both cameras (best: {counts[best][0]}); check K1 and K2 and that the photos were taken from "
+            "different places"
+        )
+    mask = inliers.copy()
+    mask[np.flatnonzero(inliers)[~counts[best][1]]] = False
+    R, t = candidates[best]
+    return R, t, mask
+
+
+# ---------------------------------------------------------------------------------------------
+# calibrated resection
+
+
+def _pnp_problem(X, x, K, func):
+    n = len(X)
+    rays = bearing_vectors(x, K)
+
+    def solve(samples):
+        R, t, owner = p3p_batch(X[samples], rays[samples])
+        return np.concatenate([R, t[:, :, None]], axis=2), owner
+
+    def residuals(P, idx=slice(None)):
+        return pose_residuals_squared(P[:, :, :3], P[:, :, 3], X[idx], x[idx], K)
+
+    def refit(mask, P):
+        R, t = refine_pose(P[:, :3], P[:, 3], X, x, K, weights=mask.astype(float), iterations=5)
+        P_new = np.concatenate([R, t[:, None]], axis=1)
+        return P_new if np.isfinite(P_new).all() else None
+
+    return RobustProblem(func, "a camera pose", "points", n, 3, solve, residuals, refit, refit_min=4,
+                         models_per_sample=4, lo_inner=0)
+
+
+def ransac_pnp(X, x, K, threshold=2.0, confidence=0.999, seed=0, *, max_iterations=DEFAULT_MAX_ITERATIONS,
+               min_iterations=0, local_optimization=True, min_inliers=None, progress=None, cancel=None):
+    """Robust calibrated resection: the pose ``(R, t)`` with ``x_cam = R @ X + t`` and the inliers.
+
+    ``X (N, 3)`` world points, ``x (N, 2)`` their undistorted pixels, ``K`` the intrinsics,
+    ``N >= 4`` (3 points leave up to four poses). Minimal samples: P3P (Lambda Twist,
+    :func:`~.pnp.p3p_batch`); refits and the final fit: Levenberg-Marquardt on the reprojection
+    error (:func:`~.pnp.refine_pose`). An inlier reprojects within ``threshold`` pixels and lies
+    in front of the camera. ``min_inliers`` defaults to ``min(N, 6)``. Coplanar points are fine.
+    """
+    func = "ransac_pnp"
+    X = as_points(X, 3, "X", func=func)
+    x = as_points(x, 2, "x", func=func)
+    if len(X) != len(x):
+        raise InvalidInput(f"{func}: X has {len(X)} points but x has {len(x)}; give one image point per world point")
+    K = _check_K(K, func)
+    _check_count(func, len(X), 4, "points", " (3 leave up to four poses)")
+    problem = _pnp_problem(X, x, K, func)
+    result = run_ransac(problem, threshold, confidence, seed, max_iterations=max_iterations,
+                        min_iterations=min_iterations, local_optimization=local_optimization,
+                        min_inliers=min_inliers, progress=progress, cancel=cancel)
+    P, inliers = result.model, result.inliers
+    R, t = refine_pose(P[:, :3], P[:, 3], X, x, K, weights=inliers.astype(float), iterations=20)
+    inliers = pose_residuals_squared(R[None], t[None], X, x, K)[0] < threshold * threshold
+    return R, t, inliers
