@@ -22,15 +22,29 @@ PIP_NOISE := is ignored: it is neither a file nor a directory
 # The test stages `make test` runs, in order; `-k` runs them all even if one fails.
 TEST_STAGES := test-solver test-solver-bpy45 test-addon-bpy45 test-addon-bpy50
 
-.PHONY: help test $(TEST_STAGES) venvs demo extension wheels lint clean distclean
+BENCHES := bench-two-view bench-robust bench-bundle
+
+.PHONY: help test $(TEST_STAGES) venvs demo extension wheels lint clean distclean bench $(BENCHES)
 
 help:
 	@echo "make test        solver tests (NumPy 2.x and 1.26), add-on tests under bpy 4.5 and 5.0"
 	@echo "make demo        run the solver CLI on samples/two_view (writes out/)"
 	@echo "make extension   download the SciPy wheels, build and validate one zip per platform in dist/"
+	@echo "make bench       every benchmark against its peers (OpenCV, pycolmap, SciPy) in .venv/bench"
+	@echo "                 (or one: make bench-two-view, bench-robust, bench-bundle)"
 	@echo "make lint        ruff"
 	@echo "make venvs       create the venvs only (.venv/solver, .venv/bpy45, .venv/bpy50)"
 	@echo "make clean       remove dist/ and out/;  make distclean  also .venv/ and wheels/"
+
+BENCH_PY := $(VENV)/bench/bin/python
+
+$(VENV)/bench/.stamp: requirements/bench.txt
+	@echo "== venv $(VENV)/bench from requirements/bench.txt"
+	rm -rf $(VENV)/bench
+	$(PYTHON) -m venv $(VENV)/bench
+	$(VENV)/bench/bin/python -m pip install --quiet --disable-pip-version-check -r requirements/bench.txt \
+		2>&1 | { grep -v -- "$(PIP_NOISE)" || true; }
+	touch $@
 
 $(VENV)/%/.stamp: requirements/%.txt requirements/test.txt
 	@echo "== venv $(VENV)/$* from requirements/$*.txt"
@@ -64,6 +78,18 @@ test-addon-bpy50: $(VENV)/bpy50/.stamp
 demo: $(VENV)/solver/.stamp
 	@mkdir -p out
 	$(SOLVER_PY) -m solver two-view samples/two_view/project.json -o out/two_view_result.json
+	$(SOLVER_PY) samples/two_view/check_result.py out/two_view_result.json
+
+bench: $(BENCHES)
+
+bench-two-view: $(VENV)/bench/.stamp
+	$(BENCH_PY) bench/two_view.py
+
+bench-robust: $(VENV)/bench/.stamp
+	$(BENCH_PY) bench/robust.py
+
+bench-bundle: $(VENV)/bench/.stamp
+	$(BENCH_PY) bench/bundle.py
 
 wheels: $(VENV)/bpy45/.stamp
 	$(BPY45_PY) scripts/extension.py fetch
