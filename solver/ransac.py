@@ -51,12 +51,11 @@ from collections.abc import Callable
 import numpy as np
 
 from .errors import Cancelled, CheiralityError, DegenerateInput, InvalidInput, NotEnoughData
-from .essential import cheirality_counts, decompose_essential, normalized_coordinates
+from .essential import cheirality_counts, decompose_essential, normalized_coordinates, refine_essential
 from .essential_5point import essential_5point_batch
-from .linalg import hartley_normalization, homogeneous, normalize_sign_frobenius, skew
+from .linalg import hartley_normalization, homogeneous, normalize_sign_frobenius
 from .minimal import fundamental_7point_batch, homography_4point_batch, sample_orientation_ok
 from .pnp import _check_K, bearing_vectors, p3p_batch, pose_residuals_squared, refine_pose
-from .so3 import rotation_from_vector
 from .validation import as_matrix, as_point_pairs, as_points
 
 DEFAULT_MAX_ITERATIONS = 10000
@@ -490,101 +489,6 @@ def ransac_fundamental(x1, x2, threshold=1.0, confidence=0.999, seed=0, *, max_i
 # essential matrix and relative pose
 
 
-def _sampson_and_jacobian(F, h1, h2):
-    """Signed Sampson residuals ``r (N,)`` of one ``F`` and their derivatives ``dr/dF (N, 9)``."""
-    Fx1 = h1 @ F.T
-    Ftx2 = h2 @ F
-    num = np.einsum("ni,ni->n", h2, Fx1)
-    a, b, c, e = Fx1[:, 0], Fx1[:, 1], Ftx2[:, 0], Ftx2[:, 1]
-    d = np.sqrt(a * a + b * b + c * c + e * e)
-    d = np.where(d > 1e-300, d, 1e-300)
-    r = num / d
-    # dn/dF = h2 h1^T; d(d)/dF from a = F[0] h1, b = F[1] h1, c = F[:, 0] h2, e = F[:, 1] h2
-    dd = np.zeros((len(h1), 3, 3))
-    dd[:, 0, :] += a[:, None] * h1
-    dd[:, 1, :] += b[:, None] * h1
-    dd[:, :, 0] += c[:, None] * h2
-    dd[:, :, 1] += e[:, None] * h2
-    J = h2[:, :, None] * h1[:, None, :] / d[:, None, None] - (num / d**3)[:, None, None] * dd
-    return r, J.reshape(-1, 9)
-
-
-def _pose_of_essential(E):
-    """One ``(R, t)`` with ``E ~ [t]x R`` (any of the four: they give the same ``E`` up to sign)."""
-    u, _, vt = np.linalg.svd(E)
-    if np.linalg.det(u) < 0:
-        u[:, 2] = -u[:, 2]
-    if np.linalg.det(vt) < 0:
-        vt[2] = -vt[2]
-    W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    return u @ W @ vt, u[:, 2].copy()
-
-
-def refine_essential_sampson(E, x1, x2, K1, K2, weights=None, iterations=8):
-    """Gauss-Newton (Levenberg-Marquardt damped) on the Sampson error in pixels over essential
-    matrices ``E = [t]x R``, from ``E``: 5 parameters, an update ``exp([w]x) R`` and ``t`` moved
-    in its tangent plane and re-normalised. ``weights (N,)`` (0 drops a pair). Analytic
-    derivatives of the residuals in ``F = K2^-T E K1^-1``, chained with the 9 x 5 derivative of
-    ``F`` in the parameters (by central differences on the 3 x 3 matrix, no per-point cost).
-    The vectorised, scipy-free counterpart of :func:`~.essential.refine_essential`, cheap enough
-    to run inside the RANSAC loop. Returns the unit-norm ``E``.
-    """
-    K1_inv, K2_inv = np.linalg.inv(K1), np.linalg.inv(K2)
-    w = np.ones(len(x1)) if weights is None else np.asarray(weights, dtype=np.float64)
-    keep = w > 0
-    h1, h2, sw = homogeneous(x1[keep]), homogeneous(x2[keep]), np.sqrt(w[keep])
-    R0, t0 = _pose_of_essential(E)
-    basis = np.linalg.svd(t0[None, :])[2][1:]  # (2, 3), orthonormal, orthogonal to t0
-
-    def F_of(p, R, t, basis):
-        tt = t + p[3:] @ basis
-        Ep = skew(tt / np.linalg.norm(tt)) @ rotation_from_vector(p[:3]) @ R
-        return K2_inv.T @ Ep @ K1_inv
-
-    def cost_of(F):
-        r, _ = _sampson_and_jacobian(F / np.linalg.norm(F), h1, h2)
-        return float(((sw * r) ** 2).sum())
-
-    R, t = R0, t0
-    F = F_of(np.zeros(5), R, t, basis)
-    cost = cost_of(F)
-    mu = 1e-3
-    for _ in range(iterations):
-        scale = np.linalg.norm(F)
-        r, J_F = _sampson_and_jacobian(F / scale, h1, h2)
-        dF = np.empty((9, 5))
-        step_size = 1e-6
-        for j in range(5):
-            dp = np.zeros(5)
-            dp[j] = step_size
-            dF[:, j] = ((F_of(dp, R, t, basis) - F_of(-dp, R, t, basis)) / (2 * step_size * scale)).ravel()
-        J = (J_F @ dF) * sw[:, None]
-        res = r * sw
-        A, g = J.T @ J, J.T @ res
-        improved = False
-        for _ in range(8):
-            try:
-                p = -np.linalg.solve(A + mu * np.diag(np.diag(A) + 1e-15), g)
-            except np.linalg.LinAlgError:
-                mu *= 10
-                continue
-            F_new = F_of(p, R, t, basis)
-            new_cost = cost_of(F_new)
-            if new_cost < cost:
-                rel = (cost - new_cost) / max(cost, 1e-300)
-                tt = t + p[3:] @ basis
-                R, t = rotation_from_vector(p[:3]) @ R, tt / np.linalg.norm(tt)
-                basis = np.linalg.svd(t[None, :])[2][1:]
-                F, cost, mu = F_new, new_cost, max(mu / 10, 1e-12)
-                improved = rel > 1e-10
-                break
-            mu *= 10
-        if not improved:
-            break
-    E_new = skew(t) @ R
-    return E_new / np.linalg.norm(E_new)
-
-
 def _essential_problem(x1, x2, K1, K2, func):
     n = len(x1)
     y1, y2 = normalized_coordinates(x1, K1), normalized_coordinates(x2, K2)
@@ -599,7 +503,7 @@ def _essential_problem(x1, x2, K1, K2, func):
         return _sampson_squared(K2_inv.T @ E @ K1_inv, h1[idx], h2[idx])
 
     def refit(mask, E):
-        E_new = refine_essential_sampson(E, x1, x2, K1, K2, weights=mask.astype(float), iterations=4)
+        E_new = refine_essential(E, x1[mask], x2[mask], K1, K2, max_iterations=4)
         return E_new if np.isfinite(E_new).all() else None
 
     return RobustProblem(func, "an essential matrix", "point pairs", n, 5, solve, residuals, refit, refit_min=6,
@@ -624,7 +528,7 @@ def ransac_relative_pose(x1, x2, K1, K2, threshold=1.0, confidence=0.999, seed=0
     ``threshold`` pixels for ``F = K2^-T E K1^-1``, i.e. exactly the pixel-space Sampson
     distance of :func:`ransac_fundamental` (no approximation through a focal length). Refits
     and the final fit minimise that error over essential matrices (Gauss-Newton,
-    :func:`refine_essential_sampson`). The pose is the decomposition of ``E``
+    :func:`~.essential.refine_essential`). The pose is the decomposition of ``E``
     (:func:`~.essential.decompose_essential`) that puts the most inliers in front of both
     cameras; ``inliers`` is the epipolar inlier set less the pairs that triangulate behind a
     camera. Raises :class:`~.errors.CheiralityError` if no decomposition puts more than half of
