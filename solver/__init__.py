@@ -7,6 +7,7 @@ SciPy is imported inside the functions that need it, so Blender starts fast.
 """
 
 from .alignment import apply_similarity, fit_similarity
+from .bundle import BundleResult, bundle_adjust
 from .camera import Camera, intrinsic_matrix
 from .errors import Cancelled, CheiralityError, DegenerateInput, InvalidInput, NotEnoughData, SolverError
 from .essential import decompose_essential, fit_essential, relative_pose
@@ -58,6 +59,8 @@ __all__ = [
     "ransac_fundamental",
     "ransac_relative_pose",
     "ransac_pnp",
+    "bundle_adjust",
+    "BundleResult",
     "estimate_pan_angle",
     "rotation_from_homography",
     "focal_from_homography",
