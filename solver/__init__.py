@@ -17,7 +17,9 @@ from .homography import apply_homography, fit_homography
 from .planar_calibration import PlanarCalibration, calibrate_planar
 from .project import load_project, save_project
 from .ransac import ransac_fundamental, ransac_homography, ransac_pnp, ransac_relative_pose
+from .reconstruct import reconstruct
 from .resect import decompose_projection, resect
+from .result import ReconstructionResult
 from .rotating_camera import (
     estimate_pan_angle,
     focal_from_homography,
@@ -60,6 +62,8 @@ __all__ = [
     "ransac_relative_pose",
     "ransac_pnp",
     "bundle_adjust",
+    "reconstruct",
+    "ReconstructionResult",
     "BundleResult",
     "estimate_pan_angle",
     "rotation_from_homography",

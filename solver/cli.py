@@ -21,6 +21,22 @@ def _two_view(args):
         print(f"result written to {args.output}")
 
 
+def _reconstruct(args):
+    from .reconstruct import reconstruct
+
+    progress = None
+    if args.progress:
+        def progress(fraction, message):
+            print(f"[{100 * fraction:5.1f} %] {message}", file=sys.stderr)
+
+    result = reconstruct(args.project, progress=progress)
+    if args.output:
+        result.save(args.output)
+    print(result.summary_text())
+    if args.output:
+        print(f"result written to {args.output}")
+
+
 def _check(args):
     from .project import load_project
 
@@ -42,6 +58,13 @@ def build_parser():
     p.add_argument("-o", "--output", help="write the result document (JSON) here")
     p.add_argument("--photos", nargs=2, metavar=("A", "B"), help="the two photos to use (default: the first two)")
     p.set_defaults(run=_two_view)
+    p = sub.add_parser(
+        "reconstruct", help="solve all photos of a project: cameras, lens, 3D points, outlier marks"
+    )
+    p.add_argument("project", help="project file (JSON, format epipole-project)")
+    p.add_argument("-o", "--output", help="write the result document (JSON, format epipole-result) here")
+    p.add_argument("--progress", action="store_true", help="print progress messages on stderr")
+    p.set_defaults(run=_reconstruct)
     p = sub.add_parser("check", help="read a project file and report what is wrong with it, if anything")
     p.add_argument("project")
     p.set_defaults(run=_check)
