@@ -9,10 +9,11 @@ Registering must stay cheap (well under 100 ms): nothing here or in the modules 
 imports SciPy or the solver at module level; ``dependencies`` imports them on first use.
 """
 
-from . import panels
+from . import operators, panels, properties
 
-# Registration order; unregistered in reverse.
-_modules = (panels,)
+# Registration order (properties first: operators and panels use ``scene.epipole``);
+# unregistered in reverse.
+_modules = (properties, operators, panels)
 
 
 def register():
