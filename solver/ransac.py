@@ -13,13 +13,10 @@ problem description (:class:`RobustProblem`):
   Cheap degeneracy tests refuse samples before solving (collinear or orientation-flipped
   4-point homography samples).
 * **Scoring**: MSAC (Torr & Zisserman 2000), the truncated quadratic
-  ``sum_i min(r_i^2, threshold^2)``. Chosen over MAGSAC++'s marginalisation over noise scales
-  because the contract gives the threshold in pixels and MSAC uses it as exactly that (an
-  inlier is a point within ``threshold`` of the model), because it costs one ``minimum`` per
-  residual in the hot loop (MAGSAC++ needs incomplete gamma functions of every residual), and
-  because its weakness, a best model decided by a hard cut, is what the local optimisation and
-  the re-weighted final fit below remove: on the real homography pairs the result is as good
-  as OpenCV's ``USAC_MAGSAC`` (see ``bench/robust.py``).
+  ``sum_i min(r_i^2, threshold^2)``, in the hot loop: it costs one ``minimum`` per residual
+  (MAGSAC++'s marginal likelihood needs incomplete gamma functions of every residual) and uses
+  the contract's threshold as exactly what it says (an inlier is within ``threshold`` of the
+  model). Its weakness, a result decided by a hard cut, is removed by the final fit below.
 * **Preview**: once a model is known, every new hypothesis is first scored on a random
   subset of 32 points and only those whose support there could match the best so far are
   scored on all points (:func:`_preview`).
@@ -30,14 +27,25 @@ problem description (:class:`RobustProblem`):
 * **Local optimisation** (LO-RANSAC, Chum, Matas & Kittler 2003, in the "LO+" form of Lebeda,
   Matas & Chum 2012): whenever a batch yields a new best model, a few non-minimal samples of
   its inliers are fitted by least squares (inner RANSAC; homography and fundamental matrix),
-  then each candidate is re-fitted on its inliers with a threshold shrinking from 2x to 1x the
-  threshold (iterated least squares); the best MSAC score wins.
-* **Final fit**: least squares on all inliers, repeated until the inlier set is stable. The
-  least-squares fits are re-weighted so they minimise the geometric error the threshold is
-  about, not the algebraic one: the DLT rows of a pair are divided by the pair's third
-  homogeneous coordinate ``w_i`` (the algebraic residual is ``w_i`` times the transfer
+  then the best candidate is re-fitted on its inliers with a threshold shrinking from 2x to 1x
+  the threshold (iterated least squares; one refit at 2x where the sigma-consensus++ polish
+  follows, which made the other two steps unmeasurable); the best MSAC score wins.
+* **Final fit**: for homographies, fundamental and essential matrices the sigma-consensus++
+  polish of MAGSAC++ (Barath, Noskova, Ivashechkin & Matas 2020; OpenCV's ``USAC_MAGSAC``
+  ends the same way): iteratively re-weighted least squares where each pair's weight is its
+  likelihood marginalised over noise scales up to ``sigma_max = threshold``
+  (:func:`sigma_consensus_weights`; pairs up to 3.64 x the threshold keep a small weight), so
+  no pair flips the result by falling just inside or outside the threshold. On the real
+  homography pairs this is what moved the flat cases (LePoint1: 5.8 -> 4.0 px on the
+  validation points, LePoint2: 2.9 -> 2.0) to OpenCV's level; on the synthetic scenes of
+  ``bench/robust.py`` the error ratio to USAC_MAGSAC went from median 1.01 to 0.93 (F) and
+  from worst 1.27 to 1.10 (E). For poses (PnP): least squares on all
+  inliers, repeated until the inlier set is stable. The least-squares fits are re-weighted so
+  they minimise the geometric error the threshold is about, not the algebraic one: the DLT
+  rows of a pair by the inverse of the covariance of its algebraic residual (the Sampson
   error), the 8-point rows by the Sampson denominator; the essential matrix and the pose are
   refined by Gauss-Newton / Levenberg-Marquardt on the Sampson / reprojection error itself.
+  The returned inlier mask is the hard one (within ``threshold``) of the final model.
 
 Errors: :class:`~.errors.NotEnoughData` below the minimal sample (or when no model has enough
 inliers: at least ``min(N, 2 m)`` by default, so that more than a minimal sample agrees),
@@ -49,6 +57,7 @@ from dataclasses import dataclass
 from collections.abc import Callable
 
 import numpy as np
+from scipy.special import erfc
 
 from .errors import Cancelled, CheiralityError, DegenerateInput, InvalidInput, NotEnoughData
 from .essential import cheirality_counts, decompose_essential, normalized_coordinates, refine_essential
@@ -64,6 +73,7 @@ _MAX_BATCH = 1024
 _MAX_RESIDUALS_PER_BATCH = 2_000_000  # (models x points) of one scoring step: ~16 MB of float64
 _LO_INNER = 10  # inner RANSAC samples per local optimisation (Lebeda et al. use 10-20)
 _LO_STEPS = 3  # iterated least squares: threshold from _LO_MULT x to 1 x in this many steps
+# (one step at _LO_MULT x for problems with the sigma-consensus++ final polish, which does the rest)
 _LO_MULT = 2.0
 _FINAL_STEPS = 10
 _PREVIEW = 32  # points of the preview subset (see _preview)
@@ -79,7 +89,9 @@ class RobustProblem:
     None``: least squares on the masked points starting from (or weighted by) ``model``;
     ``refit_batch(masks (K, N) bool, model) -> models (K', ...)`` optional, the same for many
     point sets at once (the inner samples of the local optimisation); ``sample_ok(samples) ->
-    (B,) bool`` optional. ``what`` names the model and ``unit`` the data in messages.
+    (B,) bool`` optional; ``refit_batch`` also takes float weights ``(K, N)`` in [0, 1] instead
+    of masks, and ``weighted_final`` says to polish the final model with them
+    (:func:`_sigma_consensus`). ``what`` names the model and ``unit`` the data in messages.
     """
 
     func: str
@@ -95,6 +107,7 @@ class RobustProblem:
     sample_ok: Callable | None = None
     lo_inner: int = _LO_INNER
     refit_batch: Callable | None = None
+    weighted_final: bool = False
 
 
 @dataclass
@@ -178,7 +191,7 @@ def _local_optimization(problem, model, cost, thr2, rng):
     # iterated least squares with a shrinking threshold, from the best so far (Lebeda et al. run
     # it from every inner sample; from the best one only costs a tenth and loses nothing measurable)
     current = best_model
-    for mult in np.linspace(_LO_MULT, 1.0, _LO_STEPS):
+    for mult in np.linspace(_LO_MULT, 1.0, 1 if problem.weighted_final else _LO_STEPS):
         mask = r2 < mult * mult * thr2
         if mask.sum() < problem.refit_min:
             break
@@ -193,7 +206,12 @@ def _local_optimization(problem, model, cost, thr2, rng):
 
 
 def _final_fit(problem, model, thr2):
-    """Least squares on all inliers, repeated until the inlier set no longer changes."""
+    """The final model and its hard inlier mask: the sigma-consensus++ polish of
+    :func:`_sigma_consensus` for problems with weighted refits (``weighted_final``), otherwise
+    least squares on all inliers, repeated until the inlier set no longer changes."""
+    if problem.weighted_final and problem.refit_batch is not None:
+        model = _sigma_consensus(problem, model, thr2)
+        return model, problem.residuals(model[None])[0] < thr2
     mask = problem.residuals(model[None])[0] < thr2
     for _ in range(_FINAL_STEPS):
         if mask.sum() < problem.refit_min:
@@ -209,6 +227,67 @@ def _final_fit(problem, model, thr2):
             break
         mask = new_mask
     return model, problem.residuals(model[None])[0] < thr2
+
+
+# MAGSAC++ (Barath, Noskova, Ivashechkin & Matas, CVPR 2020): the residual of an inlier is
+# taken as the norm of a nu = 4 dimensional Gaussian (a point pair) of unknown scale sigma,
+# uniform on (0, sigma_max]; marginalising over sigma gives the IRLS weight of a residual r
+#   w(r) ~ Gamma((nu - 1) / 2, r^2 / (2 sigma_max^2)) - Gamma((nu - 1) / 2, k^2 / 2),  r < k sigma_max,
+# Gamma(a, x) the upper incomplete gamma function and k = 3.64 the 0.99 quantile of the chi
+# distribution with 4 degrees of freedom (0 beyond k sigma_max). As in MAGSAC++ the user's
+# threshold is sigma_max (OpenCV's USAC_MAGSAC seems to read it the same way: with it our inlier
+# counts and validation errors on the homography pairs come out next to OpenCV's; with
+# sigma_max = threshold / k they do not). So pairs beyond the threshold still count a little:
+# weight 0.80 at r = threshold, 0.26 at 2x, 0.03 at 3x, 0 from 3.64x. For a = 3/2 the
+# regularised upper incomplete gamma is closed-form: Q(3/2, x) = erfc(sqrt x) + 2 sqrt(x / pi) exp(-x).
+_SIGMA_K = 3.644
+_SIGMA_STEPS = 6
+_SIGMA_TOL = 0.01  # stop when no weight changes by more than this
+
+
+def _upper_gamma_3_2(x):
+    """Regularised upper incomplete gamma ``Q(3/2, x)`` (elementwise, ``x >= 0``)."""
+    r = np.sqrt(x)
+    return erfc(r) + (2.0 / np.sqrt(np.pi)) * r * np.exp(-x)
+
+
+_SIGMA_TAIL = float(_upper_gamma_3_2(0.5 * _SIGMA_K**2))
+
+
+def sigma_consensus_weights(r2, sigma_max):
+    """MAGSAC++ weights ``(N,)`` in [0, 1] of squared residuals ``r2 (N,)`` (pixels^2) for a
+    noise scale marginalised over ``(0, sigma_max]`` (see the comment above; 1 at r = 0)."""
+    tail = _SIGMA_TAIL
+    x = np.where(np.isfinite(r2), r2, np.inf) / (2.0 * sigma_max * sigma_max)
+    w = (_upper_gamma_3_2(np.minimum(x, 0.5 * _SIGMA_K**2)) - tail) / (1.0 - tail)
+    return np.where(x < 0.5 * _SIGMA_K**2, w, 0.0)
+
+
+def _sigma_consensus(problem, model, thr2):
+    """sigma-consensus++ polish (MAGSAC++'s final step): iteratively re-weighted least squares
+    with the weights of :func:`sigma_consensus_weights`, ``sigma_max`` = the threshold. Unlike a
+    fit on the hard inlier set it does not depend on which side of the threshold a
+    borderline pair falls, which is what makes flat MSAC landscapes (few, noisy inliers) land
+    on a different model from run to run. Keeps the input model if a step fails or loses more
+    than a tenth of the threshold inliers (the weights reach beyond the threshold)."""
+    sigma_max = np.sqrt(thr2)
+    r2 = problem.residuals(model[None])[0]
+    count = int((r2 < thr2).sum())
+    w = sigma_consensus_weights(r2, sigma_max)
+    for _ in range(_SIGMA_STEPS):
+        if (w > 0).sum() < problem.refit_min:
+            break
+        new = problem.refit_batch(w[None], model)
+        if not len(new):
+            break
+        r2 = problem.residuals(new[:1])[0]
+        if (r2 < thr2).sum() < 0.9 * count:
+            break
+        model, w_old = new[0], w
+        w = sigma_consensus_weights(r2, sigma_max)
+        if np.abs(w - w_old).max() < _SIGMA_TOL:
+            break  # the weights are at their fixed point
+    return model
 
 
 def _check_options(func, threshold, confidence, max_iterations, min_iterations):
@@ -308,6 +387,17 @@ def _check_count(func, n, needed, unit, why=""):
 # homography
 
 
+# The 9 x 9 normal matrix of the weighted DLT in 3 x 3 blocks (row block, column block) =
+# sign * sum_i c_i[k] s_i s_i^T with k = _DLT_BLOCK and sign = _DLT_BLOCK_SIGN (eq. 38-39: the
+# rows of pair i are (s^T, 0, -x' s^T) and (0, s^T, -y' s^T)); flattened to index maps.
+_DLT_BLOCK = np.array([[0, 1, 3], [1, 2, 4], [3, 4, 5]])
+_DLT_BLOCK_SIGN = np.array([[1.0, 1.0, -1.0], [1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
+_row_block, _row_in = np.arange(9) // 3, np.arange(9) % 3
+_DLT_COEF = _DLT_BLOCK[_row_block[:, None], _row_block[None, :]].ravel()
+_DLT_SIGN = _DLT_BLOCK_SIGN[_row_block[:, None], _row_block[None, :]].ravel()
+_DLT_SS = (3 * _row_in[:, None] + _row_in[None, :]).ravel()
+
+
 def _homography_problem(src, dst, func):
     n = len(src)
     src_n, T_s = _normalized(src, "src", func)
@@ -317,7 +407,8 @@ def _homography_problem(src, dst, func):
     scale_s, scale_d = 1.0 / T_s[0, 0], 1.0 / T_d[0, 0]  # pixels per normalised unit
     src_h = homogeneous(src)
     src_nh = homogeneous(src_n)
-    ss = (src_nh[:, :, None] * src_nh[:, None, :]).reshape(n, 1, 9)  # s_i s_i^T, for the normal matrices
+    ss = (src_nh[:, :, None] * src_nh[:, None, :]).reshape(n, 9)  # s_i s_i^T, for the normal matrices
+    ss_signed = ss[:, _DLT_SS] * _DLT_SIGN  # (N, 81): the 9 x 9 layout of the blocks, see refit_batch
 
     def to_pixels(H_n):
         H = T_d_inv @ H_n @ T_s
@@ -330,12 +421,23 @@ def _homography_problem(src, dst, func):
     def sample_ok(samples):
         return sample_orientation_ok(src_n[samples], dst_n[samples])
 
+    src_hT = np.ascontiguousarray(src_h.T)  # (3, N): one matmul per batch of models
+    dst_x, dst_y = dst[:, 0].copy(), dst[:, 1].copy()
+
     def residuals(H, idx=slice(None)):
-        p = H @ src_h[idx].T  # (K, 3, N)
-        w = p[:, 2]
-        d = dst[idx]
-        r2 = (p[:, 0] / w - d[:, 0]) ** 2 + (p[:, 1] / w - d[:, 1]) ** 2  # errstate: run_ransac
-        return np.where(np.isfinite(r2), r2, np.inf)
+        # the hot loop's cost: in-place arithmetic, no temporaries beyond two (K, N) arrays. A
+        # pair mapped to infinity gives inf or NaN (0/0), which every consumer counts as an
+        # outlier (fmin in the MSAC cost, ``<`` for inliers), so no isfinite pass is needed
+        p = H @ src_hT[:, idx]  # (K, 3, N)
+        inv_w = 1.0 / p[:, 2]  # errstate: run_ransac
+        ex = p[:, 0] * inv_w
+        ex -= dst_x[idx]
+        ey = np.multiply(p[:, 1], inv_w, out=inv_w)
+        ey -= dst_y[idx]
+        ex *= ex
+        ey *= ey
+        ex += ey
+        return ex
 
     def refit_batch(masks, H):
         # Sampson-weighted DLT (iteratively re-weighted): the algebraic residual e_i = A_i h of
@@ -344,7 +446,7 @@ def _homography_problem(src, dst, func):
         # error of the pairs with noise in both images (Hartley & Zisserman 4.2.6). With noise
         # in dst only it reduces to the transfer error (weights 1 / w_i^2). The normal matrix
         # sum A_i^T W_i A_i has 3 x 3 blocks sum c_i s_i s_i^T (s_i = (x, y, 1)), for 6 weights
-        # c_i per pair, so one (K, N) @ (N, 54) product gives the K matrices at once.
+        # c_i per pair, so one (K, N) @ (N, 81) product gives the K matrices at once.
         H_n = T_d @ H @ T_s_inv
         H_n = H_n / np.linalg.norm(H_n)
         x_d, y_d = dst_n[:, 0], dst_n[:, 1]
@@ -362,14 +464,7 @@ def _homography_problem(src, dst, func):
             w11, w12, w22 = j11 / det, -j01 / det, j00 / det
         coef = np.stack([w11, w12, w22, w11 * x_d + w12 * y_d, w12 * x_d + w22 * y_d,
                          w11 * x_d * x_d + 2 * w12 * x_d * y_d + w22 * y_d * y_d], axis=1)
-        blocks = (masks.astype(float) @ (coef[:, :, None] * ss).reshape(n, 54)).reshape(-1, 6, 3, 3)
-        M = np.zeros((len(masks), 9, 9))
-        M[:, :3, :3] = blocks[:, 0]
-        M[:, :3, 3:6] = M[:, 3:6, :3] = blocks[:, 1]
-        M[:, 3:6, 3:6] = blocks[:, 2]
-        M[:, :3, 6:] = M[:, 6:, :3] = -blocks[:, 3]
-        M[:, 3:6, 6:] = M[:, 6:, 3:6] = -blocks[:, 4]
-        M[:, 6:, 6:] = blocks[:, 5]
+        M = (masks.astype(float) @ (coef[:, _DLT_COEF] * ss_signed)).reshape(-1, 9, 9)
         vals, vecs = np.linalg.eigh(M)
         H_new = to_pixels(vecs[:, :, 0].reshape(-1, 3, 3))  # unit Frobenius norm
         ok = (vals[:, 1] > 1e-14 * vals[:, -1]) & np.isfinite(H_new).all(axis=(1, 2))
@@ -381,7 +476,7 @@ def _homography_problem(src, dst, func):
         return H_new[0] if len(H_new) else None
 
     return RobustProblem(func, "a homography", "point pairs", n, 4, solve, residuals, refit, refit_min=5,
-                         sample_ok=sample_ok, refit_batch=refit_batch)
+                         sample_ok=sample_ok, refit_batch=refit_batch, weighted_final=True)
 
 
 def ransac_homography(src, dst, threshold=3.0, confidence=0.999, seed=0, *, max_iterations=DEFAULT_MAX_ITERATIONS,
@@ -407,15 +502,22 @@ def ransac_homography(src, dst, threshold=3.0, confidence=0.999, seed=0, *, max_
 # fundamental matrix
 
 
-def _sampson_squared(F, h1, h2):
+def _sampson_squared(F, h1T, h2T):
     """Squared Sampson distances ``(K, N)`` in pixels of models ``F (K, 3, 3)`` for homogeneous
-    pixels ``h1, h2 (N, 3)``; ``inf`` where undefined (a pair exactly at both epipoles)."""
-    Fx1 = F @ h1.T  # (K, 3, N): batched matmul, far faster than the equivalent einsum
-    Ftx2 = np.swapaxes(F, 1, 2) @ h2.T
-    num = (Fx1 * h2.T).sum(axis=1)
-    den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
-    r2 = num * num / den  # 0/0 at an epipole: NaN, made inf (errstate set by run_ransac)
-    return np.where(np.isfinite(r2), r2, np.inf)
+    pixels given transposed, ``h1T, h2T (3, N)`` (third row ones); ``inf`` or NaN where
+    undefined (a pair exactly at both epipoles), which counts as an outlier everywhere."""
+    Fx1 = F @ h1T  # (K, 3, N): batched matmul, far faster than the equivalent einsum
+    Ftx2 = np.swapaxes(F, 1, 2) @ h2T
+    num = Fx1[:, 0] * h2T[0]
+    num += Fx1[:, 1] * h2T[1]
+    num += Fx1[:, 2]  # h2T[2] = 1
+    num *= num
+    den = np.square(Fx1[:, 0])
+    den += np.square(Fx1[:, 1])
+    den += np.square(Ftx2[:, 0])
+    den += np.square(Ftx2[:, 1])
+    num /= den  # 0/0 at an epipole: NaN (errstate set by run_ransac)
+    return num
 
 
 def _fundamental_problem(x1, x2, func):
@@ -423,6 +525,7 @@ def _fundamental_problem(x1, x2, func):
     n1, T1 = _normalized(x1, "x1", func)
     n2, T2 = _normalized(x2, "x2", func)
     h1, h2 = homogeneous(x1), homogeneous(x2)
+    h1T, h2T = np.ascontiguousarray(h1.T), np.ascontiguousarray(h2.T)
     hn1, hn2 = homogeneous(n1), homogeneous(n2)
 
     def to_pixels(F_n):
@@ -434,7 +537,7 @@ def _fundamental_problem(x1, x2, func):
         return to_pixels(F_n), owner
 
     def residuals(F, idx=slice(None)):
-        return _sampson_squared(F, h1[idx], h2[idx])
+        return _sampson_squared(F, h1T[:, idx], h2T[:, idx])
 
     def refit_batch(masks, F):
         # 8-point rows divided by the Sampson denominator of the current F: the weighted
@@ -458,7 +561,7 @@ def _fundamental_problem(x1, x2, func):
         return F_new[0] if len(F_new) else None
 
     return RobustProblem(func, "a fundamental matrix", "point pairs", n, 7, solve, residuals, refit, refit_min=8,
-                         models_per_sample=3, refit_batch=refit_batch)
+                         models_per_sample=3, refit_batch=refit_batch, weighted_final=True)
 
 
 def ransac_fundamental(x1, x2, threshold=1.0, confidence=0.999, seed=0, *, max_iterations=DEFAULT_MAX_ITERATIONS,
@@ -493,6 +596,7 @@ def _essential_problem(x1, x2, K1, K2, func):
     n = len(x1)
     y1, y2 = normalized_coordinates(x1, K1), normalized_coordinates(x2, K2)
     h1, h2 = homogeneous(x1), homogeneous(x2)
+    h1T, h2T = np.ascontiguousarray(h1.T), np.ascontiguousarray(h2.T)
     K1_inv, K2_inv = np.linalg.inv(K1), np.linalg.inv(K2)
 
     def solve(samples):
@@ -500,14 +604,73 @@ def _essential_problem(x1, x2, K1, K2, func):
 
     def residuals(E, idx=slice(None)):
         # the Sampson distance in pixels of F = K2^-T E K1^-1: exact pixel units, no focal scaling
-        return _sampson_squared(K2_inv.T @ E @ K1_inv, h1[idx], h2[idx])
+        return _sampson_squared(K2_inv.T @ E @ K1_inv, h1T[:, idx], h2T[:, idx])
 
     def refit(mask, E):
         E_new = refine_essential(E, x1[mask], x2[mask], K1, K2, max_iterations=4)
         return E_new if np.isfinite(E_new).all() else None
 
+    def refit_batch(weights, E):
+        # weighted Sampson least squares (the sigma-consensus++ polish; lo_inner=0, so never masks)
+        out = [_refine_essential_weighted(E, w, h1, h2, K2_inv.T, K1_inv) for w in np.asarray(weights, dtype=float)]
+        out = [e for e in out if e is not None]
+        return np.array(out) if out else np.empty((0, 3, 3))
+
     return RobustProblem(func, "an essential matrix", "point pairs", n, 5, solve, residuals, refit, refit_min=6,
-                         models_per_sample=10, lo_inner=0)
+                         models_per_sample=10, lo_inner=0, refit_batch=refit_batch, weighted_final=True)
+
+
+def _refine_essential_weighted(E, weights, h1, h2, A, B, iterations=3):
+    """``E`` minimising ``sum_i w_i d_i^2``, ``d_i`` the pixel Sampson distance of pair ``i``
+    for ``F = A E B`` (``A = K2^-T``, ``B = K1^-1``; ``h1, h2 (N, 3)`` homogeneous pixels).
+
+    The weighted form of :func:`~.essential.refine_essential` (same parametrisation
+    ``E = [t]x R``, rotation update ``exp([w]x) R``, ``t`` moved in its tangent plane, analytic
+    Jacobian), with a few Levenberg-Marquardt steps: it runs inside the re-weighting loop of
+    :func:`_sigma_consensus`, which re-linearises anyway. Returns the normalised ``E`` or None.
+    """
+    from .essential import _sampson_terms, _tangent_basis
+    from .linalg import skew
+    from .so3 import rotation_from_vector
+
+    keep = weights > 0
+    h1, h2, sw = h1[keep], h2[keep], np.sqrt(weights[keep])
+    R, t = decompose_essential(E)[0]
+
+    def residuals(R, t):
+        num, a, b, c, d = _sampson_terms(A @ skew(t) @ R @ B, h1, h2)
+        den = np.maximum(np.sqrt(a * a + b * b + c * c + d * d), 1e-300)
+        return sw * num / den, (num, a, b, c, d, den)
+
+    r, terms = residuals(R, t)
+    if not np.isfinite(r).all():
+        return None
+    cost, mu = r @ r, 1e-3
+    for _ in range(iterations):
+        num, a, b, c, d, den = terms
+        basis = _tangent_basis(t)
+        dE = [skew(t) @ skew(e) @ R for e in np.eye(3)] + [skew(bj) @ R for bj in basis]
+        J = np.empty((len(r), 5))
+        for k, dEk in enumerate(dE):
+            dnum, da, db, dc, dd = _sampson_terms(A @ dEk @ B, h1, h2)
+            dden = (a * da + b * db + c * dc + d * dd) / den
+            J[:, k] = sw * (dnum / den - num * dden / den**2)
+        JtJ, Jtr = J.T @ J, J.T @ r
+        while True:
+            step = np.linalg.solve(JtJ + mu * np.diag(np.diag(JtJ)) + 1e-300 * np.eye(5), -Jtr)
+            R_new = rotation_from_vector(step[:3]) @ R
+            t_new = t + step[3:] @ basis
+            t_new /= np.linalg.norm(t_new)
+            r_new, terms_new = residuals(R_new, t_new)
+            cost_new = r_new @ r_new
+            if cost_new <= cost or mu > 1e10:
+                break
+            mu *= 10.0
+        if not cost_new <= cost:
+            break
+        R, t, r, terms, cost, mu = R_new, t_new, r_new, terms_new, cost_new, max(mu * 0.1, 1e-12)
+    E_new = normalize_sign_frobenius(skew(t) @ R)
+    return E_new if np.isfinite(E_new).all() else None
 
 
 def _intrinsics(K, name, func):
@@ -527,8 +690,9 @@ def ransac_relative_pose(x1, x2, K1, K2, threshold=1.0, confidence=0.999, seed=0
     (:mod:`.essential_5point`) on ``K^-1 x``. An inlier has Sampson distance below
     ``threshold`` pixels for ``F = K2^-T E K1^-1``, i.e. exactly the pixel-space Sampson
     distance of :func:`ransac_fundamental` (no approximation through a focal length). Refits
-    and the final fit minimise that error over essential matrices (Gauss-Newton,
-    :func:`~.essential.refine_essential`). The pose is the decomposition of ``E``
+    minimise that error over essential matrices (Levenberg-Marquardt,
+    :func:`~.essential.refine_essential`), the final fit its sigma-consensus++ weighted form
+    (:func:`_refine_essential_weighted`, module docstring). The pose is the decomposition of ``E``
     (:func:`~.essential.decompose_essential`) that puts the most inliers in front of both
     cameras; ``inliers`` is the epipolar inlier set less the pairs that triangulate behind a
     camera. Raises :class:`~.errors.CheiralityError` if no decomposition puts more than half of

@@ -15,7 +15,8 @@ from solver.fundamental import fundamental_from_pose
 from solver.homography import apply_homography, fit_homography, transfer_error
 from solver.linalg import normalize_sign_frobenius
 from solver.minimal import fundamental_7point_batch, homography_4point_batch, sample_orientation_ok
-from solver.ransac import draw_samples, iterations_needed, ransac_fundamental, ransac_homography, ransac_relative_pose
+from solver.ransac import (draw_samples, iterations_needed, ransac_fundamental, ransac_homography, ransac_relative_pose,
+                           sigma_consensus_weights)
 from solver.so3 import rotation_angle_deg
 
 # ----------------------------------------------------------------------------- minimal solvers
@@ -68,6 +69,27 @@ def test_iteration_count_and_sampling():
         s = draw_samples(rng, n, 4, 500)
         assert s.shape == (500, 4) and s.min() >= 0 and s.max() < n
         assert (np.sort(s, axis=1)[:, 1:] != np.sort(s, axis=1)[:, :-1]).all()  # no repeats in a sample
+
+
+def test_sigma_consensus_weights_are_the_magsac_marginal():
+    """MAGSAC++ weight of a residual r: the chi density (4 degrees of freedom, truncated at
+    k sigma) of r marginalised over sigma uniform on (0, sigma_max], up to a constant; checked
+    against a numerical integral over sigma."""
+    from scipy.integrate import quad
+
+    sigma_max, k = 2.0, 3.644
+    r = np.array([0.0, 0.5, 1.0, 2.0, 4.0, 6.0, 7.0, 7.5, 8.0, np.inf])
+    w = sigma_consensus_weights(r**2, sigma_max)
+    assert w[0] == pytest.approx(1.0) and (np.diff(w) <= 0).all() and (w >= 0).all()
+    assert w[r >= k * sigma_max].max() == 0.0
+
+    def marginal(ri):  # int over sigma in (ri / k, sigma_max] of r^3 sigma^-4 exp(-r^2 / 2 sigma^2)
+        if ri >= k * sigma_max:
+            return 0.0
+        return quad(lambda s: ri**3 / s**4 * np.exp(-ri * ri / (2 * s * s)), ri / k, sigma_max)[0]
+
+    ref = np.array([marginal(ri) for ri in r[1:8]])
+    assert np.allclose(w[1:8] / w[1], ref / ref[0], rtol=1e-6, atol=1e-12)
 
 
 # ----------------------------------------------------------------------------- synthetic problems
@@ -191,11 +213,11 @@ OPENCV_MAGSAC_3PX = {
     "CapitalRegion": 1.782, "Eiffel": 1.790, "LePoint1": 3.946, "LePoint2": 2.043, "LePoint3": 4.919,
     "WhiteBoard": 1.274, "adam": 1.203, "boat": 3.088, "city": 1.260, "graf": 2.185,
 }
-# Pairs whose 3 px MSAC landscape is flat: models within 4 % of the best cost differ by 3-12 px
-# on the validation points (BruggeSquare: 47 matches, 13-21 inliers; LePoint1: a 2.2x zoom, so
-# the one-sided error in A doubles the match noise). Which one a run lands on depends on the
-# seed, for us and for OpenCV alike (its classic RANSAC: 6.4 and 5.4 px); bound: 2.5 x the peer.
-FLAT = {"BruggeSquare", "LePoint1"}
+# A pair whose 3 px MSAC landscape is flat: models within 4 % of the best cost differ by 3-12 px
+# on the validation points (BruggeSquare: 47 matches, 13-21 inliers). Which one a run lands on
+# depends on the seed, for us and for OpenCV alike (its classic RANSAC: 6.4 px); bound: 2.5 x
+# the peer. (LePoint1, a 2.2x zoom, was flat too until the sigma-consensus++ final fit.)
+FLAT = {"BruggeSquare"}
 
 
 def test_ransac_homography_on_real_putative_matches(shared_data):
@@ -208,7 +230,7 @@ def test_ransac_homography_on_real_putative_matches(shared_data):
     checked separately below. On every other pair of images the robust H must reproduce the
     validation points within 1.3 x + 0.5 px of what OpenCV's USAC_MAGSAC gets (the noise of
     the label-0 matches makes both miss the ground truth by several pixels on some pairs;
-    2.5 x on the two pairs of ``FLAT``) and
+    2.5 x on the pair of ``FLAT``) and
     within 2 px RMS wherever the ground truth accepts more than half of the matches and its
     own least-squares refit on them lands within 1.3 px.
     """
