@@ -60,7 +60,7 @@ def _tangent_basis(t):
     return np.linalg.svd(t[None, :])[2][1:]
 
 
-def refine_essential(E, x1, x2, K1, K2, *, max_iterations=50):
+def refine_essential(E, x1, x2, K1, K2, *, weights=None, max_iterations=50):
     """The essential matrix minimising the Sampson error in pixels, from a starting ``E``.
 
     Levenberg-Marquardt over the 5 degrees of freedom of ``E = [t]x R`` (a rotation update
@@ -69,20 +69,28 @@ def refine_essential(E, x1, x2, K1, K2, *, max_iterations=50):
     error of a pair (Hartley & Zisserman 11.4.3), so this is the maximum-likelihood ``E``
     under Gaussian pixel noise to first order. Iterates to a step of ~1e-15, so the result
     does not depend on the order of the pairs beyond rounding. Returns the normalised ``E``.
+
+    ``weights (N,)`` (optional, >= 0) minimise ``sum_i w_i d_i^2`` instead; pairs of weight 0
+    are left out (RANSAC's re-weighted final fits use this).
     """
     from .so3 import rotation_from_vector
 
     R, t = decompose_essential(E)[0]
     h1, h2 = homogeneous(x1), homogeneous(x2)
+    sw = 1.0
+    if weights is not None:
+        weights = np.asarray(weights, dtype=np.float64)
+        keep = weights > 0
+        h1, h2, sw = h1[keep], h2[keep], np.sqrt(weights[keep])
     A, B = np.linalg.inv(K2).T, np.linalg.inv(K1)
 
     def residuals(R, t):
         num, a, b, c, d = _sampson_terms(A @ skew(t) @ R @ B, h1, h2)
-        den = np.sqrt(a * a + b * b + c * c + d * d)
-        return num / np.maximum(den, 1e-300), (num, a, b, c, d, den)
+        den = np.maximum(np.sqrt(a * a + b * b + c * c + d * d), 1e-300)
+        return sw * num / den, (num, a, b, c, d, den)
 
     r, terms = residuals(R, t)
-    if not np.isfinite(r).all() or np.abs(r).max() <= 1e-12:
+    if not np.isfinite(r).all() or np.abs(r).max(initial=0.0) <= 1e-12:
         return normalize_sign_frobenius(E)  # exact already (or a pair at an epipole): keep it
     cost = r @ r
     mu = 1e-3
@@ -95,7 +103,7 @@ def refine_essential(E, x1, x2, K1, K2, *, max_iterations=50):
         for k, dEk in enumerate(dE):
             dnum, da, db, dc, dd = _sampson_terms(A @ dEk @ B, h1, h2)
             dden = (a * da + b * db + c * dc + d * dd) / den
-            J[:, k] = dnum / den - num * dden / den**2
+            J[:, k] = sw * (dnum / den - num * dden / den**2)
         JtJ, Jtr = J.T @ J, J.T @ r
         while True:
             step = np.linalg.solve(JtJ + mu * np.diag(np.diag(JtJ)) + 1e-300 * np.eye(5), -Jtr)

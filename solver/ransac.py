@@ -612,65 +612,13 @@ def _essential_problem(x1, x2, K1, K2, func):
 
     def refit_batch(weights, E):
         # weighted Sampson least squares (the sigma-consensus++ polish; lo_inner=0, so never masks)
-        out = [_refine_essential_weighted(E, w, h1, h2, K2_inv.T, K1_inv) for w in np.asarray(weights, dtype=float)]
-        out = [e for e in out if e is not None]
+        out = [refine_essential(E, x1, x2, K1, K2, weights=w, max_iterations=3)
+               for w in np.asarray(weights, dtype=float)]
+        out = [e for e in out if np.isfinite(e).all()]
         return np.array(out) if out else np.empty((0, 3, 3))
 
     return RobustProblem(func, "an essential matrix", "point pairs", n, 5, solve, residuals, refit, refit_min=6,
                          models_per_sample=10, lo_inner=0, refit_batch=refit_batch, weighted_final=True)
-
-
-def _refine_essential_weighted(E, weights, h1, h2, A, B, iterations=3):
-    """``E`` minimising ``sum_i w_i d_i^2``, ``d_i`` the pixel Sampson distance of pair ``i``
-    for ``F = A E B`` (``A = K2^-T``, ``B = K1^-1``; ``h1, h2 (N, 3)`` homogeneous pixels).
-
-    The weighted form of :func:`~.essential.refine_essential` (same parametrisation
-    ``E = [t]x R``, rotation update ``exp([w]x) R``, ``t`` moved in its tangent plane, analytic
-    Jacobian), with a few Levenberg-Marquardt steps: it runs inside the re-weighting loop of
-    :func:`_sigma_consensus`, which re-linearises anyway. Returns the normalised ``E`` or None.
-    """
-    from .essential import _sampson_terms, _tangent_basis
-    from .linalg import skew
-    from .so3 import rotation_from_vector
-
-    keep = weights > 0
-    h1, h2, sw = h1[keep], h2[keep], np.sqrt(weights[keep])
-    R, t = decompose_essential(E)[0]
-
-    def residuals(R, t):
-        num, a, b, c, d = _sampson_terms(A @ skew(t) @ R @ B, h1, h2)
-        den = np.maximum(np.sqrt(a * a + b * b + c * c + d * d), 1e-300)
-        return sw * num / den, (num, a, b, c, d, den)
-
-    r, terms = residuals(R, t)
-    if not np.isfinite(r).all():
-        return None
-    cost, mu = r @ r, 1e-3
-    for _ in range(iterations):
-        num, a, b, c, d, den = terms
-        basis = _tangent_basis(t)
-        dE = [skew(t) @ skew(e) @ R for e in np.eye(3)] + [skew(bj) @ R for bj in basis]
-        J = np.empty((len(r), 5))
-        for k, dEk in enumerate(dE):
-            dnum, da, db, dc, dd = _sampson_terms(A @ dEk @ B, h1, h2)
-            dden = (a * da + b * db + c * dc + d * dd) / den
-            J[:, k] = sw * (dnum / den - num * dden / den**2)
-        JtJ, Jtr = J.T @ J, J.T @ r
-        while True:
-            step = np.linalg.solve(JtJ + mu * np.diag(np.diag(JtJ)) + 1e-300 * np.eye(5), -Jtr)
-            R_new = rotation_from_vector(step[:3]) @ R
-            t_new = t + step[3:] @ basis
-            t_new /= np.linalg.norm(t_new)
-            r_new, terms_new = residuals(R_new, t_new)
-            cost_new = r_new @ r_new
-            if cost_new <= cost or mu > 1e10:
-                break
-            mu *= 10.0
-        if not cost_new <= cost:
-            break
-        R, t, r, terms, cost, mu = R_new, t_new, r_new, terms_new, cost_new, max(mu * 0.1, 1e-12)
-    E_new = normalize_sign_frobenius(skew(t) @ R)
-    return E_new if np.isfinite(E_new).all() else None
 
 
 def _intrinsics(K, name, func):
@@ -692,7 +640,7 @@ def ransac_relative_pose(x1, x2, K1, K2, threshold=1.0, confidence=0.999, seed=0
     distance of :func:`ransac_fundamental` (no approximation through a focal length). Refits
     minimise that error over essential matrices (Levenberg-Marquardt,
     :func:`~.essential.refine_essential`), the final fit its sigma-consensus++ weighted form
-    (:func:`_refine_essential_weighted`, module docstring). The pose is the decomposition of ``E``
+    (:func:`~.essential.refine_essential` with weights, module docstring). The pose is the decomposition of ``E``
     (:func:`~.essential.decompose_essential`) that puts the most inliers in front of both
     cameras; ``inliers`` is the epipolar inlier set less the pairs that triangulate behind a
     camera. Raises :class:`~.errors.CheiralityError` if no decomposition puts more than half of
