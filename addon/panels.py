@@ -148,3 +148,104 @@ class EPIPOLE_PT_clip_points(bpy.types.Panel):
 classes = (EPIPOLE_PT_main, EPIPOLE_UL_photos, EPIPOLE_PT_photos, EPIPOLE_PT_project_files, EPIPOLE_PT_clip_points)
 
 register, unregister = bpy.utils.register_classes_factory(classes)
+
+
+# --------------------------------------------------------------------------- solve (additions)
+
+
+def _draw_solve(layout, context):
+    """Solve button, RMS, per-photo and per-point RMS, worst marks, warnings, frame tools."""
+    import math
+
+    ep = _project(context)
+    if ep is None or not ep.photos:
+        layout.label(text="No photos: import some first")
+        return
+    row = layout.row(align=True)
+    row.operator("epipole.solve", icon="CAMERA_DATA")
+    row.prop(ep.settings, "point_display", text="")
+    if ep.solved:
+        layout.label(text=f"Overall RMS: {ep.rms:.3f} px" if ep.rms >= 0 else "Overall RMS: -")
+        box = layout.box()
+        box.label(text="Photos")
+        col = box.column(align=True)
+        for photo in ep.photos:
+            row = col.row(align=True)
+            row.label(text=photo.name, icon="IMAGE_DATA")
+            row.label(text=f"{photo.rms:.2f} px" if photo.solved and photo.rms >= 0 else "not solved")
+        box = layout.box()
+        box.label(text="Points")
+        col = box.column(align=True)
+        for point in ep.points:
+            row = col.row(align=True)
+            row.label(text=point.name)
+            row.label(text=f"{point.rms:.2f} px" if point.solved and point.rms >= 0 else "not solved")
+        marks = [m for m in ep.mark_results if m.has_residual]
+        marks.sort(key=lambda m: -math.hypot(*m.residual))
+        if marks and ep.settings.worst_marks_shown:
+            box = layout.box()
+            box.label(text="Worst marks")
+            col = box.column(align=True)
+            for m in marks[: ep.settings.worst_marks_shown]:
+                err = math.hypot(*m.residual)
+                text = f"{m.point} on {m.photo}: {err:.2f} px" + (" (outlier)" if m.outlier else "")
+                op = col.operator("epipole.show_mark", text=text, icon="ERROR" if m.outlier else "TRACKER")
+                op.photo, op.point = m.photo, m.point
+    if ep.warnings:
+        box = layout.box()
+        box.label(text="Warnings", icon="ERROR")
+        col = box.column(align=True)
+        for w in ep.warnings:
+            col.label(text=w.name)
+    box = layout.box()
+    box.label(text="Frame and scale (next solve)")
+    grid = box.grid_flow(columns=2, align=True)
+    grid.operator("epipole.set_origin", icon="OBJECT_ORIGIN")
+    grid.operator("epipole.set_axis", icon="EMPTY_ARROWS")
+    grid.operator("epipole.set_floor", icon="MESH_PLANE")
+    grid.operator("epipole.set_distance", icon="DRIVER_DISTANCE")
+    grid.operator("epipole.set_control_point", icon="EMPTY_AXIS")
+    grid.operator("epipole.clear_frame", icon="X")
+    for c in ep.constraints:
+        names = [n for n in (c.point_a, c.point_b, c.point_c) if n]
+        extra = f" = {c.value:g}" if c.type == "distance" else (f" along {c.axis}" if c.type == "axis" else "")
+        box.label(text=f"{c.type}: {', '.join(names)}{extra}")
+    known = [p for p in ep.points if p.use_control]
+    for p in known:
+        box.label(text=f"known {p.name}: ({p.control[0]:.3g}, {p.control[1]:.3g}, {p.control[2]:.3g})")
+
+
+class EPIPOLE_PT_solve(bpy.types.Panel):
+    bl_idname = "EPIPOLE_PT_solve"
+    bl_label = "Solve"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Epipole"
+    bl_parent_id = "EPIPOLE_PT_main"
+
+    def draw(self, context):
+        _draw_solve(self.layout, context)
+
+
+class EPIPOLE_PT_clip_solve(bpy.types.Panel):
+    bl_idname = "EPIPOLE_PT_clip_solve"
+    bl_label = "Epipole Solve"
+    bl_space_type = "CLIP_EDITOR"
+    bl_region_type = "UI"
+    bl_category = "Epipole"
+
+    def draw(self, context):
+        ep = _project(context)
+        if ep is not None:
+            row = self.layout.row(align=True)
+            row.prop(ep.settings, "show_overlays")
+            sub = row.row(align=True)
+            sub.active = ep.settings.show_overlays
+            sub.prop(ep.settings, "show_epipolar_lines", text="Lines")
+            sub.prop(ep.settings, "show_residuals", text="Residuals")
+        _draw_solve(self.layout, context)
+
+
+classes = classes + (EPIPOLE_PT_solve, EPIPOLE_PT_clip_solve)
+
+register, unregister = bpy.utils.register_classes_factory(classes)

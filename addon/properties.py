@@ -120,6 +120,14 @@ class EPIPOLE_PG_settings(bpy.types.PropertyGroup):
     show_residuals: BoolProperty(name="Residuals", default=True)
     residual_scale: FloatProperty(name="Residual scale", default=10.0, min=0.1,
                                   description="Residual vectors are drawn this many times longer")
+    point_display: EnumProperty(
+        name="Points as", default="EMPTIES",
+        items=[("EMPTIES", "Empties", "One empty per point, named after it"),
+               ("POINT_CLOUD", "Point cloud", "One mesh object, a vertex per point (vertex groups and a "
+                "'point_name' attribute name them)")],
+        description="How a solve shows the solved points")
+    worst_marks_shown: IntProperty(name="Worst marks", default=5, min=0, max=50,
+                                   description="How many of the worst marks the panel lists")
 
 
 class EPIPOLE_PG_project(bpy.types.PropertyGroup):
