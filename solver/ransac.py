@@ -53,11 +53,11 @@ inliers: at least ``min(N, 2 m)`` by default, so that more than a minimal sample
 when no sample gives a model at all, :class:`~.errors.Cancelled` from the ``cancel`` callback.
 """
 
+import math
 from dataclasses import dataclass
 from collections.abc import Callable
 
 import numpy as np
-from scipy.special import erfc
 
 from .errors import Cancelled, CheiralityError, DegenerateInput, InvalidInput, NotEnoughData
 from .essential import cheirality_counts, decompose_essential, normalized_coordinates, refine_essential
@@ -247,11 +247,13 @@ _SIGMA_TOL = 0.01  # stop when no weight changes by more than this
 
 def _upper_gamma_3_2(x):
     """Regularised upper incomplete gamma ``Q(3/2, x)`` (elementwise, ``x >= 0``)."""
+    from scipy.special import erfc  # lazily: importing the solver must not load SciPy
+
     r = np.sqrt(x)
     return erfc(r) + (2.0 / np.sqrt(np.pi)) * r * np.exp(-x)
 
 
-_SIGMA_TAIL = float(_upper_gamma_3_2(0.5 * _SIGMA_K**2))
+_SIGMA_TAIL = math.erfc(_SIGMA_K / math.sqrt(2.0)) + _SIGMA_K * math.sqrt(2.0 / math.pi) * math.exp(-0.5 * _SIGMA_K**2)
 
 
 def sigma_consensus_weights(r2, sigma_max):
