@@ -1,0 +1,374 @@
+"""Texture bake from solved photos (notes 3.2): UV-space rasterisation, visibility, blending.
+
+Every face is rasterised in UV space to texels (affine / barycentric coordinates, eq.
+145-148); a texel's 3D point is the same affine combination of the face's corners (eq. 149).
+That point is projected into every photo with :class:`Camera` (lens distortion included, so
+photos need no undistortion), tested against a per-photo depth buffer of the mesh itself,
+weighted, sampled bilinearly (eq. 154-157) and blended. Texture conventions: the texture is
+``(H, W, C)`` with row 0 at the top (v = 1); UV ``(u, v)`` maps to texel coordinates
+``(u W, (1 - v) H)`` in the contract's pixel convention. Blender stores image rows bottom-up:
+the add-on flips the rows when it writes ``image.pixels``.
+
+Weights (per texel and photo): ``w = cos(theta) * min(1, footprint) * feather`` where theta is
+the angle between the face normal and the ray to the camera (view angle), ``footprint`` is the
+number of photo pixels one texel covers, ``cos(theta) fx fy A_texel / z^2`` (distance and
+resolution: beyond one photo pixel per texel a closer photo adds no detail) and ``feather`` ramps
+from 0 to 1 over ``border_px`` pixels from the photo's border (hides seams at photo edges).
+Texels with ``cos(theta) < min_cos`` or failing the depth test get weight 0.
+
+Memory: the output is processed in tiles of ``tile x tile`` texels. Per tile the peak is
+about ``tile^2 * 48`` bytes of kept rasterisation records, ``2^19 * ~200`` bytes of
+rasterisation temporaries and ``batch * (C + 3 M + 20) * 8`` bytes of shading temporaries;
+seam padding works on bands of ~4 M texels (~50 MB a temporary). Measured with
+``tracemalloc`` for a 2048 x 2048 bake from 6 photos: 189 MiB above the output arrays with
+``tile=1024``, 133 MiB with ``tile=256``, independent of the texture size; the returned arrays
+themselves take ``W H (4 C + 4)`` bytes (1 GiB for an 8K RGB bake) plus the photos the caller
+holds.
+"""
+
+import time
+
+import numpy as np
+
+from .errors import Cancelled, InvalidInput, NotEnoughData
+from .raster import DEFAULT_BUDGET, depth_buffer, first_per_pixel, rasterize
+from .validation import as_points
+
+NEAR_FRACTION = 1e-6  # depth below this fraction of the scene size counts as "behind the camera"
+
+
+class _PhotoData:
+    """Per-photo state of a bake: camera, image and eroded depth buffer."""
+
+    __slots__ = ("camera", "image", "width", "height", "buffer", "sx", "sy", "center")
+
+    def __init__(self, camera, image, buffer, sx, sy):
+        self.camera = camera
+        self.image = image
+        self.height, self.width = image.shape[:2]
+        self.buffer = buffer
+        self.sx, self.sy = sx, sy
+        self.center = camera.center
+
+
+def _check_photos(photos, func):
+    if not photos:
+        raise NotEnoughData(f"{func} needs at least one (camera, image) photo, got none")
+    images = []
+    channels = None
+    for k, item in enumerate(photos):
+        try:
+            cam, img = item
+        except (TypeError, ValueError) as exc:
+            raise InvalidInput(f"{func}: photos[{k}] must be a (Camera, image) pair") from exc
+        img = np.asarray(img)
+        if img.ndim == 2:
+            img = img[:, :, None]
+        if img.ndim != 3 or img.shape[0] < 2 or img.shape[1] < 2:
+            raise InvalidInput(f"{func}: photos[{k}] image must be (H, W) or (H, W, C), got {np.shape(item[1])}")
+        if channels is None:
+            channels = img.shape[2]
+        elif img.shape[2] != channels:
+            raise InvalidInput(
+                f"{func}: photos[{k}] has {img.shape[2]} channels, photo 0 has {channels}; use one format"
+            )
+        if not hasattr(cam, "project") or not hasattr(cam, "K"):
+            raise InvalidInput(f"{func}: photos[{k}] camera must be a solver Camera")
+        images.append((cam, img))
+    return images, channels
+
+
+def _project(cam, X, near):
+    """Camera depth ``(n,)`` and distorted pixels ``(n, 2)`` (NaN where depth <= near)."""
+    Xc = X @ cam.R.T + cam.t
+    z = Xc[:, 2]
+    front = z > near
+    xn = np.where(front[:, None], Xc[:, :2] / np.where(front, z, 1.0)[:, None], 0.0)
+    px = cam.pixels_from_normalized(xn)
+    px[~front] = np.nan
+    return z, px
+
+
+def _depth_buffers(vertices, faces, images, depth_resolution, near):
+    """One eroded depth buffer per photo at ``depth_resolution`` pixels on the long side.
+
+    The buffer is eroded (3 x 3 minimum) so that a texel near an occluding edge, where the
+    coarse buffer cannot say which side it is on, is treated as hidden rather than painted with
+    the occluder's colour.
+    """
+    from scipy.ndimage import minimum_filter
+
+    out = []
+    for cam, img in images:
+        h, w = img.shape[:2]
+        scale = min(1.0, depth_resolution / max(w, h))
+        bw, bh = max(1, int(round(w * scale))), max(1, int(round(h * scale)))
+        sx, sy = bw / w, bh / h
+        z, px = _project(cam, vertices, near)
+        tri_z = z[faces]
+        ok = (tri_z > near).all(axis=1)  # faces crossing the camera plane are left out (not clipped)
+        tri_xy = (px[faces] * np.array([sx, sy]))[ok]
+        buf = depth_buffer(tri_xy, tri_z[ok], bw, bh)
+        out.append(_PhotoData(cam, img, minimum_filter(buf, size=3, mode="nearest"), sx, sy))
+    return out
+
+
+def _weights(photo, X, normals, texel_area, near, depth_tolerance, min_cos, border_px):
+    """Weights ``(n,)`` and pixels ``(n, 2)`` of points ``X (n, 3)`` in one photo (module doc)."""
+    cam = photo.camera
+    z, px = _project(cam, X, near)
+    view = photo.center - X
+    dist = np.linalg.norm(view, axis=1)
+    cos = np.einsum("ij,ij->i", normals, view) / np.maximum(dist, 1e-300)
+    with np.errstate(invalid="ignore"):
+        border = np.minimum(np.minimum(px[:, 0], photo.width - px[:, 0]), np.minimum(px[:, 1], photo.height - px[:, 1]))
+        ok = np.isfinite(border) & (border > 0.5) & (cos >= min_cos)
+    w = np.zeros(len(X))
+    if not ok.any():
+        return w, px
+    idx = np.flatnonzero(ok)
+    bx = np.clip((px[idx, 0] * photo.sx).astype(np.int64), 0, photo.buffer.shape[1] - 1)
+    by = np.clip((px[idx, 1] * photo.sy).astype(np.int64), 0, photo.buffer.shape[0] - 1)
+    visible = z[idx] <= photo.buffer[by, bx] * (1.0 + depth_tolerance)
+    idx = idx[visible]
+    c = cos[idx]
+    footprint = c * cam.K[0, 0] * cam.K[1, 1] * texel_area[idx] / z[idx] ** 2
+    feather = np.clip((border[idx] - 0.5) / max(border_px, 1e-9), 0.0, 1.0) if border_px > 0 else 1.0
+    w[idx] = c * np.minimum(1.0, footprint) * feather
+    return w, px
+
+
+def pad_seams(texture, filled, pixels=4, band=1024):
+    """Dilate filled texels into empty ones by ``pixels`` texels, in place (seam padding).
+
+    Each step gives every empty texel with a filled 4-neighbour the mean of those neighbours.
+    Rows are processed in bands with a halo of ``pixels`` rows taken from the unpadded texture,
+    so the result does not depend on ``band``. Returns the new filled mask.
+    """
+    H = texture.shape[0]
+    pixels = int(pixels)
+    filled = filled.copy()
+    if pixels <= 0 or filled.all() or not filled.any():
+        return filled
+    original_filled = filled.copy()
+    halo_tex, halo_mask = texture[0:0].copy(), filled[0:0].copy()  # unpadded rows above the band
+    for r0 in range(0, H, band):
+        r1 = min(H, r0 + band)
+        hi = min(H, r1 + pixels)
+        sub = np.concatenate([halo_tex, texture[r0:hi]]).astype(np.float32)
+        m = np.concatenate([halo_mask, original_filled[r0:hi]])
+        top = len(halo_tex)
+        halo_tex = texture[max(r0, r1 - pixels):r1].copy()
+        halo_mask = original_filled[max(r0, r1 - pixels):r1].copy()
+        for _ in range(pixels):
+            acc = np.zeros_like(sub)
+            cnt = np.zeros(m.shape, dtype=np.float32)
+            mf = m.astype(np.float32)
+            for dst, src in (
+                ((slice(1, None), slice(None)), (slice(None, -1), slice(None))),
+                ((slice(None, -1), slice(None)), (slice(1, None), slice(None))),
+                ((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
+                ((slice(None), slice(None, -1)), (slice(None), slice(1, None))),
+            ):
+                acc[dst] += sub[src] * mf[src][..., None]
+                cnt[dst] += mf[src]
+            new = ~m & (cnt > 0)
+            if not new.any():
+                break
+            sub[new] = acc[new] / cnt[new][:, None]
+            m |= new
+        texture[r0:r1] = sub[top:top + (r1 - r0)]
+        filled[r0:r1] = m[top:top + (r1 - r0)]
+    return filled
+
+
+def bake_texture(
+    vertices,
+    faces,
+    uvs,
+    photos,
+    size=(1024, 1024),
+    *,
+    mode="blend",
+    tile=1024,
+    padding=4,
+    depth_resolution=1024,
+    depth_tolerance=0.01,
+    min_cos=0.05,
+    border_px=4.0,
+    neutral=0.5,
+    batch=1 << 18,
+    progress=None,
+    cancel=None,
+):
+    """Bake an image texture for a mesh from solved photos (notes 3.2).
+
+    ``vertices (V, 3)``, ``faces (F, 3)`` int, ``uvs (F, 3, 2)`` per-corner UVs in [0, 1],
+    ``photos`` a list of ``(Camera, image)`` with images float ``(h, w, C)`` in [0, 1] (or
+    uint8/uint16), ``size = (W, H)`` of the texture. ``mode``: ``"blend"`` (weighted mean over
+    photos) or ``"best"`` (per face, the photo with the largest total weight over the face's
+    texels; texels of that face it does not see fall back to blending, counted in the report).
+
+    Returns ``(texture (H, W, C) float32, coverage (H, W) float32, report)``: ``coverage`` the
+    weight sum per texel (0 where no photo contributes), ``report`` a dict with
+    ``unseen_faces`` (faces with texels but seen by no photo: painted ``neutral``),
+    ``faces_without_texels`` (too small in UV to cover a texel centre), ``degenerate_faces``,
+    ``photo_texels (M,)`` texels each photo contributed to, ``best_photo (F,)`` (mode "best",
+    -1 where none), ``fallback_texels``, ``texels_covered``, ``texels_unseen``, ``seconds``.
+
+    Options: ``tile`` (texels per tile side: memory, module docstring), ``padding`` (seam
+    padding in texels), ``depth_resolution`` (long side of the per-photo depth buffers),
+    ``depth_tolerance`` (relative depth slack of the visibility test), ``min_cos``,
+    ``border_px``, ``neutral`` (colour of unseen texels), ``progress(fraction, message)`` and
+    ``cancel() -> bool`` (raises :class:`Cancelled`).
+    """
+    func = "bake_texture"
+    t_start = time.perf_counter()
+    V = as_points(vertices, 3, "vertices", func=func, min_count=3)
+    faces = np.asarray(faces)
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.shape[0] == 0:
+        raise InvalidInput(f"{func}: faces must have shape (F, 3) with F >= 1, got {faces.shape}")
+    if not np.issubdtype(faces.dtype, np.integer):
+        raise InvalidInput(f"{func}: faces must be integer vertex indices, got {faces.dtype}")
+    if faces.min() < 0 or faces.max() >= len(V):
+        raise InvalidInput(f"{func}: faces index vertices outside 0..{len(V) - 1}")
+    F = faces.shape[0]
+    uvs = np.asarray(uvs, dtype=np.float64)
+    if uvs.shape != (F, 3, 2):
+        raise InvalidInput(f"{func}: uvs must have shape ({F}, 3, 2) (one UV per face corner), got {uvs.shape}; "
+                           "unwrap the mesh first")
+    if not np.isfinite(uvs).all():
+        raise InvalidInput(f"{func}: uvs contain NaN or infinite values")
+    if mode not in ("blend", "best"):
+        raise InvalidInput(f"{func}: mode must be 'blend' or 'best', got {mode!r}")
+    try:
+        W, H = (int(s) for s in size)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"{func}: size must be (width, height), got {size!r}") from exc
+    if not (1 <= W <= 16384 and 1 <= H <= 16384):
+        raise InvalidInput(f"{func}: texture size must be 1..16384 per side, got {W} x {H}")
+    tile = int(tile)
+    if tile < 1:
+        raise InvalidInput(f"{func}: tile must be >= 1, got {tile}")
+    images, C = _check_photos(photos, func)
+    M = len(images)
+
+    scene = float(np.max(np.ptp(V, axis=0))) or 1.0
+    near = NEAR_FRACTION * scene
+    tri3d = V[faces]
+    normals = np.cross(tri3d[:, 1] - tri3d[:, 0], tri3d[:, 2] - tri3d[:, 0])
+    area3d = 0.5 * np.linalg.norm(normals, axis=1)
+    degenerate = area3d <= 1e-12 * scene * scene
+    normals = normals / np.where(degenerate, 1.0, 2.0 * area3d)[:, None]
+    tri_uv = np.stack([uvs[..., 0] * W, (1.0 - uvs[..., 1]) * H], axis=-1)
+    e1, e2 = tri_uv[:, 1] - tri_uv[:, 0], tri_uv[:, 2] - tri_uv[:, 0]
+    area_uv = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    texel_area = area3d / np.maximum(area_uv, 1e-300)  # world area of one texel, per face
+    tri_uv_live = np.where(degenerate[:, None, None], np.nan, tri_uv)  # degenerate faces cover nothing
+
+    def report_progress(frac, msg):
+        if progress is not None:
+            progress(float(frac), msg)
+
+    def check_cancel():
+        if cancel is not None and cancel():
+            raise Cancelled(f"{func}: cancelled by the caller")
+
+    report_progress(0.0, "depth buffers")
+    data = _depth_buffers(V, faces, images, depth_resolution, near)
+    check_cancel()
+    weight_args = (near, depth_tolerance, min_cos, border_px)
+
+    best = None
+    if mode == "best":
+        # per face and photo: the mean weight at the centroid and three inner points
+        bary = np.array([[1 / 3, 1 / 3, 1 / 3], [0.8, 0.1, 0.1], [0.1, 0.8, 0.1], [0.1, 0.1, 0.8]])
+        pts = np.einsum("sk,fkd->fsd", bary, tri3d).reshape(-1, 3)
+        rep = np.repeat(np.arange(F), len(bary))
+        score = np.stack([_weights(p, pts, normals[rep], texel_area[rep], *weight_args)[0].reshape(F, -1).mean(axis=1)
+                          for p in data], axis=1)
+        best = np.where(score.max(axis=1) > 0, np.argmax(score, axis=1), -1)
+        best[degenerate] = -1
+
+    texture = np.empty((H, W, C), dtype=np.float32)
+    coverage = np.zeros((H, W), dtype=np.float32)
+    covered = np.zeros((H, W), dtype=bool)
+    face_weight = np.zeros(F)
+    face_texels = np.zeros(F, dtype=np.int64)
+    photo_texels = np.zeros(M, dtype=np.int64)
+    fallback = 0
+    from .panorama_render import sample_bilinear
+
+    windows = [(c0, r0, min(W, c0 + tile), min(H, r0 + tile)) for r0 in range(0, H, tile) for c0 in range(0, W, tile)]
+    for k, (c0, r0, c1, r1) in enumerate(windows):
+        check_cancel()
+        tw, th = c1 - c0, r1 - r0
+        parts = list(rasterize(tri_uv_live, (c0, r0, c1, r1), budget=DEFAULT_BUDGET >> 2))
+        acc = np.zeros((th * tw, C))
+        wsum = np.zeros(th * tw)
+        hit = np.zeros(th * tw, dtype=bool)
+        if parts:
+            face = np.concatenate([p[0] for p in parts])
+            pix = np.concatenate([(p[2] - r0) * tw + (p[1] - c0) for p in parts])
+            bary = np.concatenate([p[3] for p in parts])
+            del parts
+            # a texel centre on an edge shared in UV is covered twice: the higher face index wins
+            keep = first_per_pixel(pix, -face)
+            face, pix, bary = face[keep], pix[keep], bary[keep]
+            hit[pix] = True
+            np.add.at(face_texels, face, 1)
+            for b0 in range(0, len(face), batch):
+                f = face[b0:b0 + batch]
+                p = pix[b0:b0 + batch]
+                X = np.einsum("nk,nkd->nd", bary[b0:b0 + batch], tri3d[f])  # eq. 149
+                wts = np.empty((len(f), M))
+                pxs = []
+                for j, photo in enumerate(data):
+                    wts[:, j], px = _weights(photo, X, normals[f], texel_area[f], *weight_args)
+                    pxs.append(px)
+                face_weight += np.bincount(f, wts.sum(axis=1), minlength=F)
+                if best is not None:
+                    bf = best[f]
+                    rows = np.flatnonzero(bf >= 0)
+                    own = np.zeros(len(f), dtype=bool)
+                    own[rows] = wts[rows, bf[rows]] > 0
+                    only = np.zeros_like(wts)
+                    only[own, bf[own]] = wts[own, bf[own]]
+                    wts = np.where(own[:, None], only, wts)
+                    fallback += int(np.count_nonzero(~own & (wts.sum(axis=1) > 0)))
+                for j, photo in enumerate(data):
+                    sel = np.flatnonzero(wts[:, j] > 0)
+                    if sel.size == 0:
+                        continue
+                    photo_texels[j] += sel.size
+                    colour = sample_bilinear(photo.image, pxs[j][sel, 0], pxs[j][sel, 1])
+                    acc[p[sel]] += wts[sel, j][:, None] * colour
+                    wsum[p[sel]] += wts[sel, j]
+        seen = wsum > 0
+        block = np.full((th * tw, C), neutral, dtype=np.float32)
+        block[seen] = acc[seen] / wsum[seen][:, None]
+        texture[r0:r1, c0:c1] = block.reshape(th, tw, C)
+        coverage[r0:r1, c0:c1] = wsum.reshape(th, tw)
+        covered[r0:r1, c0:c1] = hit.reshape(th, tw)
+        report_progress(0.05 + 0.9 * (k + 1) / len(windows), f"tile {k + 1}/{len(windows)}")
+
+    # empty texels (outside every face) get the neutral colour, then the seams are padded
+    texture[~covered] = neutral
+    check_cancel()
+    pad_seams(texture, covered, padding, band=max(64, (1 << 22) // W))  # ~4 M texels a band
+    has_texels = face_texels > 0
+    report = {
+        "mode": mode,
+        "unseen_faces": np.flatnonzero(has_texels & (face_weight <= 0)),
+        "faces_without_texels": np.flatnonzero(~has_texels & ~degenerate),
+        "degenerate_faces": np.flatnonzero(degenerate),
+        "photo_texels": photo_texels,
+        "best_photo": best,
+        "fallback_texels": fallback,
+        "texels_covered": int(covered.sum()),
+        "texels_unseen": int(np.count_nonzero(covered & (coverage <= 0))),
+        "tiles": len(windows),
+        "seconds": time.perf_counter() - t_start,
+    }
+    report_progress(1.0, "done")
+    return texture, coverage, report
