@@ -7,6 +7,7 @@ SciPy is imported inside the functions that need it, so Blender starts fast.
 """
 
 from .alignment import apply_similarity, fit_similarity
+from .bake import bake_texture
 from .bundle import BundleResult, bundle_adjust
 from .camera import Camera, intrinsic_matrix
 from .errors import Cancelled, CheiralityError, DegenerateInput, InvalidInput, NotEnoughData, SolverError
@@ -14,6 +15,9 @@ from .essential import decompose_essential, fit_essential, relative_pose
 from .factorization import factorize_affine, orthographic_parameters, project_affine
 from .fundamental import fit_fundamental, fundamental_7point, projective_cameras, sampson_distance
 from .homography import apply_homography, fit_homography
+from .mesh import delaunay_mesh, fit_plane, place_on_plane, planar_polygon, rectify_plane_texture
+from .panorama import PanoramaSolution, solve_rotations
+from .panorama_render import Projection, render_panorama
 from .planar_calibration import PlanarCalibration, calibrate_planar
 from .project import load_project, save_project
 from .ransac import ransac_fundamental, ransac_homography, ransac_pnp, ransac_relative_pose
@@ -71,6 +75,16 @@ __all__ = [
     "rotation_and_focal_from_homography",
     "fit_similarity",
     "apply_similarity",
+    "solve_rotations",
+    "PanoramaSolution",
+    "Projection",
+    "render_panorama",
+    "delaunay_mesh",
+    "fit_plane",
+    "planar_polygon",
+    "rectify_plane_texture",
+    "place_on_plane",
+    "bake_texture",
     "load_project",
     "save_project",
 ]
