@@ -145,12 +145,7 @@ class EPIPOLE_PT_clip_points(bpy.types.Panel):
         layout.prop(ep.settings, "show_overlays")
 
 
-classes = (EPIPOLE_PT_main, EPIPOLE_UL_photos, EPIPOLE_PT_photos, EPIPOLE_PT_project_files, EPIPOLE_PT_clip_points)
-
-register, unregister = bpy.utils.register_classes_factory(classes)
-
-
-# --------------------------------------------------------------------------- solve (additions)
+# --------------------------------------------------------------------------- solve
 
 
 def _draw_solve(layout, context):
@@ -246,6 +241,63 @@ class EPIPOLE_PT_clip_solve(bpy.types.Panel):
         _draw_solve(self.layout, context)
 
 
-classes = classes + (EPIPOLE_PT_solve, EPIPOLE_PT_clip_solve)
+# --------------------------------------------------------------------------- panorama
+
+
+def _draw_panorama(layout, context):
+    """Build Panorama: the rotating set, projection and size, options, the last residual."""
+    ep = _project(context)
+    if ep is None or not ep.photos:
+        layout.label(text="No photos: import some first")
+        return
+    pano = ep.panorama
+    box = layout.box()
+    marked = [p for p in ep.photos if p.in_panorama]
+    box.label(text=f"Rotating set: {len(marked)} marked photos" if marked else "Rotating set: all photos")
+    col = box.column(align=True)
+    for photo in ep.photos:
+        col.prop(photo, "in_panorama", text=photo.name)
+    layout.prop(pano, "projection")
+    row = layout.row(align=True)
+    row.prop(pano, "width")
+    row.prop(pano, "height")
+    layout.prop(pano, "blend")
+    layout.prop(pano, "exposure")
+    sub = layout.row()
+    sub.active = pano.projection == "EQUIRECTANGULAR"
+    sub.prop(pano, "set_world")
+    layout.prop(pano, "filepath")
+    layout.operator("epipole.build_panorama", icon="IMAGE_BACKGROUND")
+    if pano.solved:
+        layout.label(text=f"Residual: {pano.rms:.3f} px RMS, focal {pano.focal_px:.1f} px")
+        if pano.parallax:
+            layout.label(text="Not a pure rotation (parallax or wrong marks)", icon="ERROR")
+        for w in pano.warnings:
+            layout.label(text=w.name)
+
+
+class EPIPOLE_PT_panorama(bpy.types.Panel):
+    bl_idname = "EPIPOLE_PT_panorama"
+    bl_label = "Panorama"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Epipole"
+    bl_parent_id = "EPIPOLE_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        _draw_panorama(self.layout, context)
+
+
+classes = (
+    EPIPOLE_PT_main,
+    EPIPOLE_UL_photos,
+    EPIPOLE_PT_photos,
+    EPIPOLE_PT_project_files,
+    EPIPOLE_PT_clip_points,
+    EPIPOLE_PT_solve,
+    EPIPOLE_PT_clip_solve,
+    EPIPOLE_PT_panorama,
+)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

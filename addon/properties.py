@@ -77,6 +77,9 @@ class EPIPOLE_PG_photo(bpy.types.PropertyGroup):
     rms: FloatProperty(name="RMS (px)", default=-1.0)
     K: FloatVectorProperty(size=9, default=(0.0,) * 9)
     dist: FloatVectorProperty(size=5, default=(0.0,) * 5)
+    # Panorama (addon/panorama.py): member of the rotating set (none marked = all photos)
+    in_panorama: BoolProperty(name="In panorama", description="This photo belongs to the rotating set of "
+                              "Build Panorama (if no photo is marked, all photos are used)")
 
 
 class EPIPOLE_PG_point(bpy.types.PropertyGroup):
@@ -130,6 +133,40 @@ class EPIPOLE_PG_settings(bpy.types.PropertyGroup):
                                    description="How many of the worst marks the panel lists")
 
 
+PANORAMA_PROJECTION_ITEMS = [
+    ("EQUIRECTANGULAR", "Equirectangular", "Full 360 x 180 degree sphere (usable as a World background)"),
+    ("CYLINDRICAL", "Cylindrical", "Cylinder around the vertical axis, fitted to the photos (notes 1.4.3)"),
+    ("PLANAR", "Planar", "The extended image plane (notes 1.4.1; sets narrower than ~120 degrees)"),
+]
+
+
+class EPIPOLE_PG_panorama(bpy.types.PropertyGroup):
+    """Settings and last result of Build Panorama (addon/panorama.py)."""
+
+    projection: EnumProperty(name="Projection", items=PANORAMA_PROJECTION_ITEMS, default="EQUIRECTANGULAR")
+    width: IntProperty(name="Width", default=4096, min=16, max=65536, description="Panorama width in pixels")
+    height: IntProperty(name="Height", default=0, min=0, max=65536,
+                        description="Panorama height in pixels; 0 = automatic (width / 2 for equirectangular, "
+                        "fitted to the photos otherwise)")
+    blend: EnumProperty(name="Blend", default="FEATHER",
+                        items=[("FEATHER", "Feather", "Weights fall off towards each photo's border"),
+                               ("AVERAGE", "Average", "Equal weights where photos overlap")])
+    exposure: BoolProperty(name="Exposure compensation", default=True,
+                           description="Solve one gain per photo so that overlaps agree")
+    set_world: BoolProperty(name="Set as World background", default=False,
+                            description="Use an equirectangular result as the scene World's environment texture")
+    filepath: StringProperty(name="Output", subtype="FILE_PATH",
+                             description="PNG file to write; empty = beside the .blend (packed if it is unsaved)")
+    # Last result
+    solved: BoolProperty()
+    rms: FloatProperty(name="Residual (px)", default=-1.0)
+    worst_pair_rms: FloatProperty(default=-1.0)
+    parallax: BoolProperty(name="Not a pure rotation")
+    focal_px: FloatProperty(default=0.0)
+    image: PointerProperty(type=bpy.types.Image, name="Panorama image")
+    warnings: CollectionProperty(type=EPIPOLE_PG_warning)
+
+
 class EPIPOLE_PG_project(bpy.types.PropertyGroup):
     photos: CollectionProperty(type=EPIPOLE_PG_photo)
     active_photo_index: IntProperty(default=0)
@@ -146,6 +183,7 @@ class EPIPOLE_PG_project(bpy.types.PropertyGroup):
     rms: FloatProperty(default=-1.0)
     mark_results: CollectionProperty(type=EPIPOLE_PG_mark_result)
     warnings: CollectionProperty(type=EPIPOLE_PG_warning)
+    panorama: PointerProperty(type=EPIPOLE_PG_panorama)
 
 
 # Dependencies first: a PropertyGroup must be registered before one that points to it.
@@ -157,6 +195,7 @@ classes = (
     EPIPOLE_PG_mark_result,
     EPIPOLE_PG_warning,
     EPIPOLE_PG_settings,
+    EPIPOLE_PG_panorama,
     EPIPOLE_PG_project,
 )
 
