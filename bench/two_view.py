@@ -37,12 +37,12 @@ from solver.triangulation import triangulate  # noqa: E402
 SHARED = Path(os.environ.get("EPIPOLE_SHARED", ROOT.parent / "shared"))
 
 
-def best_time(fn, repeat=5):
-    """Best wall time of ``repeat`` calls, and the last return value."""
+def best_time(fn, *args, repeat=5):
+    """Best wall time of ``repeat`` calls ``fn(*args)``, and the last return value."""
     best, out = np.inf, None
     for _ in range(repeat):
         t0 = time.perf_counter()
-        out = fn()
+        out = fn(*args)
         best = min(best, time.perf_counter() - t0)
     return best, out
 
@@ -72,13 +72,14 @@ def bench_homography():
         grid = np.stack(np.meshgrid(np.linspace(xb[:, 0].min(), xb[:, 0].max(), 20),
                                     np.linspace(xb[:, 1].min(), xb[:, 1].max(), 20)), -1).reshape(-1, 2)
         ref = apply_homography(H_true, grid)
-        t1, H1 = best_time(lambda: fit_homography(xb, xa))
-        t2, H2 = best_time(lambda: cv2.findHomography(xb, xa, 0)[0])
+        t1, H1 = best_time(fit_homography, xb, xa)
+        t2, (H2, _) = best_time(cv2.findHomography, xb, xa, 0)
         t_ours += t1
         t_cv += t2
         ours_err.append(np.sqrt(np.mean(np.sum((apply_homography(H1, grid) - ref) ** 2, 1))))
         cv_err.append(np.sqrt(np.mean(np.sum((apply_homography(H2, grid) - ref) ** 2, 1))))
-    row("homography (16 real pairs)", "mean RMS deviation from GT H, px", np.mean(ours_err), np.mean(cv_err), t_ours, t_cv)
+    row("homography (16 real pairs)", "mean RMS deviation from GT H, px", np.mean(ours_err), np.mean(cv_err),
+        t_ours, t_cv)
 
 
 def noisy_pair(n=200, noise=0.5, seed=1):
@@ -92,13 +93,20 @@ def bench_fundamental(trials=20):
     ours, cv, t_ours, t_cv = [], [], 0.0, 0.0
     for seed in range(trials):
         cams, X, x, noisy = noisy_pair(seed=seed)
-        t1, F1 = best_time(lambda: fit_fundamental(noisy[0], noisy[1]), 3)
-        t2, F2 = best_time(lambda: cv2.findFundamentalMat(noisy[0], noisy[1], cv2.FM_8POINT)[0], 3)
+        t1, F1 = best_time(fit_fundamental, noisy[0], noisy[1], repeat=3)
+        t2, (F2, _) = best_time(cv2.findFundamentalMat, noisy[0], noisy[1], cv2.FM_8POINT, repeat=3)
         t_ours += t1
         t_cv += t2
         ours.append(epipolar_line_distance(F1, x[0], x[1]))
         cv.append(epipolar_line_distance(F2, x[0], x[1]))
     row("fundamental 8-point", "RMS true-point epipolar dist, px", np.mean(ours), np.mean(cv), t_ours, t_cv)
+
+
+def opencv_pose(x1, x2, K):
+    """OpenCV's calibrated pipeline: 5-point RANSAC essential matrix, then recoverPose."""
+    E, _ = cv2.findEssentialMat(x1, x2, K, method=cv2.RANSAC, prob=0.999, threshold=3.0)
+    _, R, t, _ = cv2.recoverPose(E[:3], x1, x2, K)
+    return R, t.ravel()
 
 
 def bench_pose(trials=20):
@@ -113,13 +121,8 @@ def bench_pose(trials=20):
         b_same = synthetic.Camera(K, b.R, b.t)
         x2 = b_same.project(X) + (noisy[1] - x[1])
 
-        def cv_pose():
-            E, _ = cv2.findEssentialMat(noisy[0], x2, K, method=cv2.RANSAC, prob=0.999, threshold=3.0)
-            _, R, t, _ = cv2.recoverPose(E[:3], noisy[0], x2, K)
-            return R, t.ravel()
-
-        t1, (R1, tv1) = best_time(lambda: relative_pose(noisy[0], x2, K, K), 3)
-        t2, (R2, tv2) = best_time(cv_pose, 3)
+        t1, (R1, tv1) = best_time(relative_pose, noisy[0], x2, K, K, repeat=3)
+        t2, (R2, tv2) = best_time(opencv_pose, noisy[0], x2, K, repeat=3)
         t_ours += t1
         t_cv += t2
         rot_o.append(rotation_angle_deg(R1, R_true))
@@ -145,7 +148,7 @@ def bench_triangulation(n=100_000):
     e1 = np.sqrt(np.mean(np.sum((X1 - X) ** 2, 1)))
     e2 = np.sqrt(np.mean(np.sum((X2 - X) ** 2, 1)))
     row("triangulate 100k, 2 views", "RMS 3D error vs truth", e1, e2, t1, t2)
-    t3, X3 = best_time(lambda: triangulate(P, x, refine="optimal"), 3)
+    t3, X3 = best_time(lambda: triangulate(P, x, refine="optimal"), repeat=3)
     e3 = np.sqrt(np.mean(np.sum((X3 - X) ** 2, 1)))
     row("  ...refine='optimal'", "RMS 3D error vs truth", e3, e2, t3, t2)
 
@@ -155,11 +158,11 @@ def bench_calibration():
     folder = SHARED / "data" / "zhang1998"
     model = np.loadtxt(folder / "Model.txt").reshape(-1, 2)
     views = [np.loadtxt(folder / f"data{i}.txt").reshape(-1, 2) for i in range(1, 6)]
-    t1, res = best_time(lambda: calibrate_planar(model, views, 640, 480), 3)
+    t1, res = best_time(lambda: calibrate_planar(model, views, 640, 480), repeat=3)
     obj = [np.c_[model, np.zeros(len(model))].astype(np.float32)] * 5
     img = [v.astype(np.float32) for v in views]
     flags = cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST
-    t2, cv_res = best_time(lambda: cv2.calibrateCamera(obj, img, (640, 480), None, None, flags=flags), 3)
+    t2, cv_res = best_time(lambda: cv2.calibrateCamera(obj, img, (640, 480), None, None, flags=flags), repeat=3)
     row("planar calibration (Zhang)", "final reprojection RMS, px", res.rms, cv_res[0], t1, t2)
     K = cv_res[1]
     print(f"{'':<26} ours: f=({res.K[0, 0]:.2f}, {res.K[1, 1]:.2f}) pp=({res.K[0, 2]:.2f}, {res.K[1, 2]:.2f}) "

@@ -96,7 +96,7 @@ class Project:
                     "x": float(xy[0]),
                     "y": float(xy[1]),
                 }
-                for ph, pt, xy in zip(self.marks_photo, self.marks_point, self.marks_xy)
+                for ph, pt, xy in zip(self.marks_photo, self.marks_point, self.marks_xy, strict=True)
             ],
             "constraints": list(self.constraints),
         }
@@ -130,7 +130,7 @@ def load_project(source):
     """
     doc, base_dir = _read(source)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise InvalidInput(f"not an Epipole project: expected \"format\": \"{FORMAT}\"")
+        raise InvalidInput(f'not an Epipole project: expected "format": "{FORMAT}"')
     if doc.get("version") != VERSION:
         raise InvalidInput(f"project version {doc.get('version')!r} is not supported (this solver reads {VERSION})")
 
@@ -190,7 +190,9 @@ def load_project(source):
         if photo not in photo_index:
             raise InvalidInput(f"mark {k} is on photo {photo!r}, which is not in the project's photos")
         if point not in point_index:
-            raise InvalidInput(f"mark {k} on photo {photo!r} names point {point!r}, which is not in the project's points")
+            raise InvalidInput(
+                f"mark {k} on photo {photo!r} names point {point!r}, which is not in the project's points"
+            )
         key = (photo, point)
         if key in seen_marks:
             raise InvalidInput(

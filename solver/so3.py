@@ -33,7 +33,9 @@ def vector_from_rotation(R):
     r = R
     m = choice == 0
     s = np.sqrt(np.maximum(1.0 + tr[m], 1e-300)) * 2.0
-    q[m] = np.stack([0.25 * s, (r[m, 2, 1] - r[m, 1, 2]) / s, (r[m, 0, 2] - r[m, 2, 0]) / s, (r[m, 1, 0] - r[m, 0, 1]) / s], axis=1)
+    q[m] = np.stack(
+        [0.25 * s, (r[m, 2, 1] - r[m, 1, 2]) / s, (r[m, 0, 2] - r[m, 2, 0]) / s, (r[m, 1, 0] - r[m, 0, 1]) / s], axis=1
+    )
     for i in range(3):
         j, k = (i + 1) % 3, (i + 2) % 3
         m = choice == i + 1

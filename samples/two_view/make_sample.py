@@ -47,9 +47,9 @@ def main():
     ]
     photos = ["east_a.jpg", "east_b.jpg"]
     marks = []
-    for photo, cam in zip(photos, cams):
+    for photo, cam in zip(photos, cams, strict=True):
         xy = cam.project(X) + rng.normal(scale=0.5, size=(len(X), 2))
-        for name, (x, y) in zip(names, xy):
+        for name, (x, y) in zip(names, xy, strict=True):
             if 0 <= x <= width and 0 <= y <= height:
                 marks.append({"photo": photo, "point": name, "x": round(float(x), 3), "y": round(float(y), 3)})
     project = {
@@ -62,8 +62,10 @@ def main():
         "constraints": [{"type": "distance", "points": ["ground_0", "ground_1"], "value": 6.0}],
     }
     truth = {
-        "points": {n: list(map(float, x)) for n, x in zip(names, X)},
-        "photos": {p: {"K": c.K.tolist(), "R": c.R.tolist(), "t": c.t.tolist()} for p, c in zip(photos, cams)},
+        "points": {n: list(map(float, x)) for n, x in zip(names, X, strict=True)},
+        "photos": {
+            p: {"K": c.K.tolist(), "R": c.R.tolist(), "t": c.t.tolist()} for p, c in zip(photos, cams, strict=True)
+        },
         "noise_px": 0.5,
     }
     for name, doc in (("project.json", project), ("truth.json", truth)):

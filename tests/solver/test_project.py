@@ -44,7 +44,9 @@ def test_round_trip_through_a_file(tmp_path):
     save_project(load_project(minimal_project()), path)
     again = load_project(path)
     doc = minimal_project()
-    assert json.loads(path.read_text())["marks"] == [{**m, "x": float(m["x"]), "y": float(m["y"])} for m in doc["marks"]]
+    assert json.loads(path.read_text())["marks"] == [
+        {**m, "x": float(m["x"]), "y": float(m["y"])} for m in doc["marks"]
+    ]
     np.testing.assert_array_equal(again.marks_xy, load_project(doc).marks_xy)
     assert again.constraints == doc["constraints"]
 
@@ -60,7 +62,10 @@ def broken(change):
     [
         (lambda d: d["marks"].append({"photo": "c.jpg", "point": "roof_1", "x": 1, "y": 1}), ["c.jpg"]),
         (lambda d: d["marks"].append({"photo": "a.jpg", "point": "chimney", "x": 1, "y": 1}), ["chimney", "a.jpg"]),
-        (lambda d: d["marks"].append({"photo": "a.jpg", "point": "roof_1", "x": 2, "y": 2}), ["roof_1", "twice", "a.jpg"]),
+        (
+            lambda d: d["marks"].append({"photo": "a.jpg", "point": "roof_1", "x": 2, "y": 2}),
+            ["roof_1", "twice", "a.jpg"],
+        ),
         (lambda d: d["marks"][0].update(x=float("nan")), ["roof_1", "a.jpg", "finite"]),
         (lambda d: d["marks"][0].update(x=401.0), ["roof_1", "a.jpg", "outside", "400 x 300"]),
         (lambda d: d["marks"][0].update(y=-0.5), ["roof_1", "a.jpg", "outside"]),
@@ -69,7 +74,10 @@ def broken(change):
         (lambda d: d["photos"][0].update(width=0), ["a.jpg", "width"]),
         (lambda d: d["points"][1].update(xyz=[0, None, 1]), ["corner", "xyz"]),
         (lambda d: d["constraints"].append({"type": "distance", "points": ["corner", "nope"], "value": 1}), ["nope"]),
-        (lambda d: d["constraints"].append({"type": "distance", "points": ["corner", "roof_1"], "value": -1}), ["positive"]),
+        (
+            lambda d: d["constraints"].append({"type": "distance", "points": ["corner", "roof_1"], "value": -1}),
+            ["positive"],
+        ),
         (lambda d: d["constraints"].append({"type": "bend", "points": []}), ["bend"]),
         (lambda d: d["cameras"]["canon"].update(model="fisheye-9000"), ["canon", "fisheye-9000"]),
         (lambda d: d.update(format="something-else"), ["epipole-project"]),

@@ -19,7 +19,10 @@ def project_from_scene(cameras, X, noise, seed=0, focal_known=True):
         "format": "epipole-project",
         "version": 1,
         "cameras": {"body": {"model": "pinhole", "focal_px": float(cameras[0].K[0, 0]) if focal_known else None}},
-        "photos": [{"name": n, "width": c.width, "height": c.height, "camera": "body"} for n, c in zip(photos, cameras)],
+        "photos": [
+            {"name": n, "width": c.width, "height": c.height, "camera": "body"}
+            for n, c in zip(photos, cameras, strict=True)
+        ],
         "points": [{"name": f"pt{j}"} for j in range(len(X))],
         "marks": [
             {"photo": photos[i], "point": f"pt{j}", "x": float(x[i, j, 0]), "y": float(x[i, j, 1])}
@@ -98,15 +101,20 @@ def test_command_line(tmp_path, repo_root):
     project = tmp_path / "p.json"
     project.write_text(json.dumps(project_from_scene(cams, X, noise=0.5)))
     out = tmp_path / "r.json"
-    run = subprocess.run([sys.executable, "-m", "solver", "two-view", str(project), "-o", str(out)],
-                         cwd=repo_root, capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "solver", "two-view", str(project), "-o", str(out)],
+        cwd=repo_root,
+        capture_output=True,
+        text=True,
+    )
     assert run.returncode == 0, run.stderr
     assert "solved 2/2 photos" in run.stdout and json.loads(out.read_text())["format"] == "epipole-result"
 
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(project_from_scene(cams, X[:5], noise=0.5)))
-    run = subprocess.run([sys.executable, "-m", "solver", "two-view", str(bad)], cwd=repo_root,
-                         capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "solver", "two-view", str(bad)], cwd=repo_root, capture_output=True, text=True
+    )
     assert run.returncode == 1 and "NotEnoughData" in run.stderr and "share 5 marked points" in run.stderr
     run = subprocess.run([sys.executable, "-m", "solver", "--help"], cwd=repo_root, capture_output=True, text=True)
     assert run.returncode == 0 and "two-view" in run.stdout
