@@ -22,7 +22,7 @@ PIP_NOISE := is ignored: it is neither a file nor a directory
 # The test stages `make test` runs, in order; `-k` runs them all even if one fails.
 TEST_STAGES := test-solver test-solver-bpy45 test-addon-bpy45 test-addon-bpy50
 
-BENCHES := bench-two-view bench-robust bench-bundle bench-register
+BENCHES := bench-two-view bench-robust bench-bundle bench-reconstruct bench-mosaic bench-bake bench-register
 
 .PHONY: help test $(TEST_STAGES) venvs demo extension wheels lint clean distclean bench $(BENCHES)
 
@@ -31,7 +31,7 @@ help:
 	@echo "make demo        run the solver CLI on samples/two_view (writes out/)"
 	@echo "make extension   download the SciPy wheels, build and validate one zip per platform in dist/"
 	@echo "make bench       every benchmark against its peers (OpenCV, pycolmap, SciPy) in .venv/bench"
-	@echo "                 (or one: make bench-two-view, bench-robust, bench-bundle, bench-register)"
+	@echo "                 (or one: bench-two-view, -robust, -bundle, -reconstruct, -mosaic, -bake, -register)"
 	@echo "make lint        ruff"
 	@echo "make venvs       create the venvs only (.venv/solver, .venv/bpy45, .venv/bpy50)"
 	@echo "make clean       remove dist/ and out/;  make distclean  also .venv/ and wheels/"
@@ -90,6 +90,16 @@ bench-robust: $(VENV)/bench/.stamp
 
 bench-bundle: $(VENV)/bench/.stamp
 	$(BENCH_PY) bench/bundle.py
+
+bench-reconstruct: $(VENV)/solver/.stamp
+	$(SOLVER_PY) bench/reconstruct.py
+
+bench-mosaic: $(VENV)/solver/.stamp
+	@mkdir -p out
+	$(SOLVER_PY) bench/mosaic.py --cache out/mosaic_photos
+
+bench-bake: $(VENV)/solver/.stamp
+	$(SOLVER_PY) bench/bake.py
 
 bench-register: $(VENV)/bpy45/.stamp $(VENV)/bpy50/.stamp
 	$(BPY45_PY) bench/register.py
