@@ -52,7 +52,7 @@ from .errors import Cancelled, DegenerateInput, InvalidInput, NotEnoughData, Sol
 from .homography import fit_homography
 from .rotating_camera import estimate_pan_angle, focal_from_homography, rotation_about_y, rotation_from_homography
 from .linalg import skew
-from .so3 import rotation_from_vector
+from .so3 import left_jacobian, rotation_from_vector
 
 MIN_PAIR_MARKS = 4
 
@@ -520,18 +520,6 @@ def _check_parallax(rs, table, pair_rms, threshold_px):
     )
 
 
-def _left_jacobian(w):
-    """Left Jacobians ``(M, 3, 3)`` of SO(3) at angle-axis vectors ``w (M, 3)``:
-    ``exp([w + dw]x) ~ exp([J_l(w) dw]x) exp([w]x)``."""
-    theta = np.linalg.norm(w, axis=1)[:, None, None]
-    W = skew(w)
-    small = theta < 1e-6
-    t = np.where(small, 1.0, theta)
-    a = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(t)) / t**2)
-    b = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (t - np.sin(t)) / t**3)
-    return np.eye(3) + a * W + b * (W @ W)
-
-
 def _focal_uncertainty(J, res, o_f, n_groups, n_par):
     """Standard deviations ``(G,)`` of the log focal lengths: ``sigma^2 [(J^T J)^-1]_ff`` with the
     noise ``sigma^2`` estimated from the residuals (Hartley & Zisserman A6.4); inf if singular."""
@@ -781,7 +769,7 @@ def solve_rotations(project=None, *, marks=None, shared_focal=True, refine_focal
         else:
             wvec = np.zeros((m, 3))
             wvec[free] = x[o_rot:o_f].reshape(-1, 3)
-            Jl = _left_jacobian(wvec)[obs_c]
+            Jl = left_jacobian(wvec)[obs_c]
             A = -np.einsum("kij,kjl->kil", skew(xc), Jl)  # d xc / d w
             blocks_u.append(np.einsum("ki,kij->kj", du, A))
             blocks_v.append(np.einsum("ki,kij->kj", dv, A))

@@ -29,7 +29,7 @@ from .distortion import DIST_NAMES
 from .errors import DegenerateInput, InvalidInput, NotEnoughData, SolverError
 from .homography import fit_homography
 from .linalg import nearest_rotation, null_vector, skew
-from .so3 import rotation_from_vector, vector_from_rotation
+from .so3 import left_jacobian, rotation_from_vector, vector_from_rotation
 from .validation import as_points
 
 # Views whose target normals are all within this angle are treated as parallel planes, for
@@ -239,17 +239,6 @@ class _Layout:
         return K, dist5, poses[:, :3], poses[:, 3:]
 
 
-def _left_jacobian(rvecs):
-    """Left Jacobian ``J_l (V, 3, 3)`` of SO(3): ``R(w + d) ~ exp([J_l d]x) R(w)``."""
-    theta = np.linalg.norm(rvecs, axis=1)[:, None, None]
-    W = skew(rvecs)
-    small = theta < 1e-6
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
-    b = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (safe - np.sin(safe)) / safe**3)
-    return np.eye(3) + a * W + b * (W @ W)
-
-
 def _residuals_and_jacobian(p, layout, model, obs_view, obs_point, obs_xy, want_jacobian=True):
     """Reprojection residuals ``(2n,)`` (u, v interleaved; predicted - observed) and ``J (n, 2, P)``.
 
@@ -319,7 +308,7 @@ def _residuals_and_jacobian(p, layout, model, obs_view, obs_point, obs_xy, want_
     A[:, :, 0] = G[:, :, 0] * inv_z[:, None]
     A[:, :, 1] = G[:, :, 1] * inv_z[:, None]
     A[:, :, 2] = -(G[:, :, 0] * x[:, None] + G[:, :, 1] * y[:, None]) * inv_z[:, None]
-    d_rot = -(skew(RX) @ _left_jacobian(rvecs)[obs_view])
+    d_rot = -(skew(RX) @ left_jacobian(rvecs)[obs_view])
     J_pose = np.concatenate([A @ d_rot, A], axis=2)  # (n, 2, 6)
     rows = np.arange(n)
     base = layout.n_fixed + 6 * obs_view

@@ -60,3 +60,16 @@ def rotation_angle_deg(R_a, R_b):
     D = np.asarray(R_a) @ np.swapaxes(np.asarray(R_b), -1, -2)
     cos = np.clip((np.trace(D, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
     return np.degrees(np.arccos(cos))
+
+
+def left_jacobian(rvec):
+    """Left Jacobians ``(M, 3, 3)`` of SO(3) at angle-axis vectors ``rvec (M, 3)``:
+    ``exp([w + dw]x) ~ exp([J_l(w) dw]x) exp([w]x)`` to first order in ``dw``."""
+    rvec = np.asarray(rvec, dtype=np.float64)
+    theta = np.linalg.norm(rvec, axis=1)[:, None, None]
+    W = skew(rvec)
+    small = theta < 1e-6
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    b = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    return np.eye(3) + a * W + b * (W @ W)
