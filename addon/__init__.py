@@ -9,11 +9,11 @@ Registering must stay cheap (well under 100 ms): nothing here or in the modules 
 imports SciPy or the solver at module level; ``dependencies`` imports them on first use.
 """
 
-from . import frame_ops, operators, overlays, panels, panorama, properties, solve
+from . import frame_ops, operators, overlays, panels, panorama, properties, solve, surfaces
 
 # Registration order (properties first: operators and panels use ``scene.epipole``);
 # unregistered in reverse. ``overlays`` adds the Clip Editor draw handler.
-_modules = (properties, operators, solve, frame_ops, panorama, overlays, panels)
+_modules = (properties, operators, solve, frame_ops, panorama, surfaces, overlays, panels)
 
 
 def register():

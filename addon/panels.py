@@ -289,6 +289,31 @@ class EPIPOLE_PT_panorama(bpy.types.Panel):
         _draw_panorama(self.layout, context)
 
 
+# --------------------------------------------------------------------------- surfaces
+
+
+class EPIPOLE_PT_surfaces(bpy.types.Panel):
+    """Meshes from the solved points and textures baked from the photos (addon/surfaces.py)."""
+
+    bl_idname = "EPIPOLE_PT_surfaces"
+    bl_label = "Surfaces"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Epipole"
+    bl_parent_id = "EPIPOLE_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        ep = _project(context)
+        if ep is None or not ep.solved:
+            layout.label(text="Solve the cameras first")
+        col = layout.column(align=True)
+        col.operator("epipole.delaunay_mesh", icon="MESH_DATA")
+        col.operator("epipole.planar_face", icon="MESH_PLANE")
+        col.operator("epipole.bake_texture", icon="TEXTURE")
+
+
 classes = (
     EPIPOLE_PT_main,
     EPIPOLE_UL_photos,
@@ -298,6 +323,7 @@ classes = (
     EPIPOLE_PT_solve,
     EPIPOLE_PT_clip_solve,
     EPIPOLE_PT_panorama,
+    EPIPOLE_PT_surfaces,
 )
 
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -1,0 +1,459 @@
+"""Surfaces and textures (notes chapter 3): Delaunay meshes, planar faces, texture bakes.
+
+Operators (all ``execute()`` paths, one undo step each; everything is computed before the
+scene is touched, so an error, reported naming the photo or point, leaves the scene as it was):
+
+* ``epipole.delaunay_mesh``: the marks of one photo (default: the photo marking most of the
+  selected solved points; selection = selected point empties, else all solved points) are
+  triangulated in the image (``solver.mesh.delaunay_mesh``, 3.1.1), lifted to the solved
+  points, and made a mesh in the Epipole collection with UVs projected from that photo
+  (``solver.mesh.projected_uvs``) and the photo as its texture.
+* ``epipole.planar_face``: 3+ selected solved points -> least-squares plane, one polygon
+  (``planar_polygon``, 3.3), UVs in the plane frame and a rectified texture from the photo that
+  sees the plane most frontally (``rectify_plane_texture``, eq. 158-165).
+* ``epipole.bake_texture``: the active mesh (any), baked from every solved photo
+  (``solver.bake.bake_texture``, 3.2); a mesh without UVs is triangulated and unwrapped with
+  ``atlas_uvs`` (reported). The image is saved as PNG beside the .blend, or packed when the
+  file is unsaved.
+
+Image rows: solver textures and photos are top row first (row 0 = v 1); Blender's
+``image.pixels`` is bottom row first, RGBA: rows are flipped on every read and write.
+"""
+
+import os
+
+import bpy
+import numpy as np
+from bpy.props import EnumProperty, IntProperty, StringProperty
+
+from .errors import EpipoleError
+
+MAX_TEXTURE = 8192
+
+
+def _solver():
+    from .. import solver
+    from ..solver import bake, mesh  # noqa: F401 -- makes solver.bake and solver.mesh attributes
+
+    return solver
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def photo_camera(photo):
+    from .overlays import photo_camera as _photo_camera
+
+    return _photo_camera(photo)
+
+
+def read_photo_pixels(photo):
+    """The photo's pixels ``(H, W, 3)`` float32 in [0, 1], top row first. Raises
+    :class:`EpipoleError` naming the photo when its file is missing or unreadable."""
+    path = bpy.path.abspath(photo.filepath) if photo.filepath else ""
+    if not path or not os.path.isfile(path):
+        raise EpipoleError(f"photo {photo.name!r}: its file {path!r} is missing; find it or remove the photo")
+    try:
+        img = bpy.data.images.load(path, check_existing=False)
+    except RuntimeError as exc:
+        raise EpipoleError(f"photo {photo.name!r}: cannot read {path!r}: {exc}") from exc
+    try:
+        w, h = img.size
+        channels = img.channels
+        buf = np.empty(w * h * channels, dtype=np.float32)
+        img.pixels.foreach_get(buf)
+    finally:
+        bpy.data.images.remove(img)
+    if w == 0 or h == 0:
+        raise EpipoleError(f"photo {photo.name!r}: {path!r} has no pixels")
+    rgba = buf.reshape(h, w, channels)[::-1]
+    if channels == 1:
+        rgba = np.repeat(rgba, 3, axis=2)
+    return np.ascontiguousarray(rgba[:, :, :3])
+
+
+def write_image(name, texture, context):
+    """A new Blender image from ``texture (H, W, 3|4)`` (top row first); saved as PNG beside
+    the .blend when it is saved, else packed. Returns ``(image, where)``."""
+    H, W = texture.shape[:2]
+    rgba = np.ones((H, W, 4), dtype=np.float32)
+    rgba[:, :, : min(3, texture.shape[2])] = texture[:, :, :3]
+    img = bpy.data.images.new(name, W, H, alpha=False)
+    img.pixels.foreach_set(np.ascontiguousarray(rgba[::-1]).ravel())
+    if bpy.data.filepath:
+        path = os.path.join(os.path.dirname(bpy.data.filepath), bpy.path.clean_name(img.name) + ".png")
+        img.filepath_raw = path
+        img.file_format = "PNG"
+        img.save()
+        where = path
+    else:
+        img.pack()
+        where = "packed into the .blend (save the file to write a PNG beside it)"
+    return img, where
+
+
+def image_material(name, image, emission=False):
+    """A material: Image Texture -> Principled BSDF base colour (or Emission)."""
+    mat = bpy.data.materials.new(name)
+    if bpy.app.version < (5, 0, 0):  # 5.0 materials always have nodes (use_nodes is deprecated)
+        mat.use_nodes = True
+    nodes, links = mat.node_tree.nodes, mat.node_tree.links
+    tex = nodes.new("ShaderNodeTexImage")
+    tex.image = image
+    tex.location = (-400, 300)
+    bsdf = next((n for n in nodes if n.type == "BSDF_PRINCIPLED"), None)
+    if emission or bsdf is None:
+        out = next(n for n in nodes if n.type == "OUTPUT_MATERIAL")
+        em = nodes.new("ShaderNodeEmission")
+        links.new(tex.outputs["Color"], em.inputs["Color"])
+        links.new(em.outputs["Emission"], out.inputs["Surface"])
+    else:
+        links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+    return mat
+
+
+def _set_uvs(mesh, uvs, name="UVMap"):
+    """Per-corner UVs ``(L, 2)`` in loop order."""
+    layer = mesh.uv_layers.get(name) or mesh.uv_layers.new(name=name)
+    layer.data.foreach_set("uv", np.asarray(uvs, dtype=np.float32).ravel())
+    return layer
+
+
+def new_mesh_object(context, name, vertices, faces, uvs=None):
+    """A mesh object in the Epipole collection; ``uvs`` per corner ``(F, k, 2)`` (face order)."""
+    from . import photos as photos_module
+
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([tuple(map(float, v)) for v in vertices], [], [tuple(map(int, f)) for f in faces])
+    mesh.update()
+    if uvs is not None:
+        _set_uvs(mesh, np.concatenate([np.asarray(u, dtype=np.float64).reshape(-1, 2) for u in uvs]))
+    obj = bpy.data.objects.new(name, mesh)
+    photos_module.epipole_collection(context.scene).objects.link(obj)
+    return obj
+
+
+def selected_points(context):
+    """Solved points: those whose empty is selected, else all solved points."""
+    ep = context.scene.epipole
+    solved = [p for p in ep.points if p.solved]
+    chosen = [p for p in solved if p.empty is not None and p.empty.name in bpy.data.objects
+              and p.empty.select_get()]
+    return chosen or solved
+
+
+def best_marking_photo(context, points):
+    """The solved photo marking most of ``points`` (first in the list on a tie), or None."""
+    from . import bridge
+
+    names = {p.name for p in points}
+    best, best_n = None, 0
+    for photo in context.scene.epipole.photos:
+        if photo_camera(photo) is None:
+            continue
+        n = sum(1 for m in bridge.photo_marks(photo) if m[0] in names)
+        if n > best_n:
+            best, best_n = photo, n
+    return best
+
+
+
+
+# --------------------------------------------------------------------------- Delaunay mesh
+
+
+def build_delaunay(context, photo_name="", edges=(), min_angle_deg=1.0):
+    """``(photo, vertices (N, 3), faces (F, 3), uvs (F, 3, 2), names, info)``; no scene change."""
+    from . import bridge
+
+    solver = _solver()
+    ep = context.scene.epipole
+    points = selected_points(context)
+    if not points:
+        raise EpipoleError("no solved points: solve the cameras first")
+    if photo_name:
+        photo = ep.photos.get(photo_name)
+        if photo is None:
+            raise EpipoleError(f"photo {photo_name!r} is not in the project")
+    else:
+        photo = best_marking_photo(context, points)
+        if photo is None:
+            raise EpipoleError("no solved photo marks the selected points")
+    cam = photo_camera(photo)
+    if cam is None:
+        raise EpipoleError(f"photo {photo.name!r} is not solved (or not a perspective photo)")
+    xyz = {p.name: tuple(p.xyz) for p in points}
+    marks = [(n, x, y) for n, x, y in bridge.photo_marks(photo) if n in xyz]
+    if len(marks) < 3:
+        raise EpipoleError(f"photo {photo.name!r} marks {len(marks)} of the selected solved points; need 3")
+    names = [m[0] for m in marks]
+    xy = np.array([m[1:] for m in marks], dtype=np.float64)
+    X = np.array([xyz[n] for n in names], dtype=np.float64)
+    index = {n: i for i, n in enumerate(names)}
+    constrained = None
+    if edges:
+        missing = [n for e in edges for n in e if n not in index]
+        if missing:
+            raise EpipoleError(f"point {missing[0]!r} of an edge is not marked in photo {photo.name!r}")
+        constrained = np.array([(index[a], index[b]) for a, b in edges], dtype=np.int64)
+    try:
+        faces, info = solver.mesh.delaunay_mesh(xy, X, camera=cam, min_angle_deg=min_angle_deg,
+                                                constrained_edges=constrained)
+        if len(faces) == 0:
+            raise EpipoleError(f"photo {photo.name!r}: every triangle was degenerate")
+        uvs = solver.mesh.projected_uvs(cam, X, faces)
+    except solver.SolverError as exc:
+        raise EpipoleError(f"photo {photo.name!r}: {exc}") from exc
+    return photo, X, faces, uvs, names, info
+
+
+def _parse_edges(text):
+    """``"a-b, c-d"`` -> ``[("a", "b"), ("c", "d")]``."""
+    out = []
+    for item in (s.strip() for s in text.split(",")):
+        if not item:
+            continue
+        a, sep, b = item.partition("-")
+        if not sep or not a.strip() or not b.strip():
+            raise EpipoleError(f"edge {item!r}: write edges as point-point, separated by commas")
+        out.append((a.strip(), b.strip()))
+    return out
+
+
+class EPIPOLE_OT_delaunay_mesh(bpy.types.Operator):
+    """Mesh the selected solved points by a Delaunay triangulation of their marks in one photo"""
+
+    bl_idname = "epipole.delaunay_mesh"
+    bl_label = "Delaunay Mesh"
+    bl_options = {"REGISTER", "UNDO"}
+
+    photo: StringProperty(name="Photo", description="Photo whose marks are triangulated (empty = the one "
+                          "marking most of the selected points)")
+    edges: StringProperty(name="Edges", description="Edges to keep, as point-point pairs separated by commas")
+    min_angle_deg: bpy.props.FloatProperty(name="Min angle", default=1.0, min=0.0, max=30.0)
+
+    def execute(self, context):
+        try:
+            photo, X, faces, uvs, names, info = build_delaunay(
+                context, self.photo, _parse_edges(self.edges), self.min_angle_deg)
+            image = bpy.data.images.load(bpy.path.abspath(photo.filepath), check_existing=True) \
+                if os.path.isfile(bpy.path.abspath(photo.filepath)) else None
+        except EpipoleError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        obj = new_mesh_object(context, f"Epipole Mesh {photo.name}", X, faces, uvs)
+        for i, n in enumerate(names):
+            obj.vertex_groups.new(name=n).add([i], 1.0, "REPLACE")
+        if image is not None:
+            obj.data.materials.append(image_material(f"Epipole {photo.name}", image))
+        dropped = sum(len(info[k]) for k in ("dropped_degenerate", "dropped_long", "dropped_backfacing"))
+        self.report({"INFO"}, f"mesh from photo {photo.name!r}: {len(X)} vertices, {len(faces)} triangles"
+                    + (f", {dropped} dropped" if dropped else ""))
+        return {"FINISHED"}
+
+
+# --------------------------------------------------------------------------- planar face
+
+
+def build_planar_face(context, texture_size=512):
+    """``(vertices, polygon, uvs (k, 2), texture (H, W, 3), photo, names)``; no scene change."""
+    solver = _solver()
+    ep = context.scene.epipole
+    points = selected_points(context)
+    if len(points) < 3:
+        raise EpipoleError(f"a planar face needs 3 or more solved points, {len(points)} selected")
+    names = [p.name for p in points]
+    X = np.array([tuple(p.xyz) for p in points], dtype=np.float64)
+    cams = [(ph, photo_camera(ph)) for ph in ep.photos]
+    cams = [(ph, c) for ph, c in cams if c is not None]
+    if not cams:
+        raise EpipoleError("no solved photo: solve the cameras first")
+    try:
+        normal, _, _ = solver.mesh.fit_plane(X)
+        centroid = X.mean(axis=0)
+
+        def frontality(cam):  # cosine between the plane normal and the ray to the camera
+            ray = cam.center - centroid
+            return abs(normal @ ray) / np.linalg.norm(ray)
+
+        photo, cam = max(cams, key=lambda pc: frontality(pc[1]))
+        vertices, polygon, frame = solver.mesh.planar_polygon(X, camera=cam)
+        ab = frame.to_plane(vertices)
+        a0, b0 = ab.min(axis=0)
+        a1, b1 = ab.max(axis=0)
+        span = max(a1 - a0, b1 - b0)
+        W = max(8, int(round(texture_size * (a1 - a0) / span)))
+        H = max(8, int(round(texture_size * (b1 - b0) / span)))
+        pixels = read_photo_pixels(photo)
+        texture = solver.mesh.rectify_plane_texture(pixels, cam, frame, (a0, b0, a1, b1), (W, H))
+    except solver.SolverError as exc:
+        raise EpipoleError(f"planar face of points {', '.join(names[:6])}: {exc}") from exc
+    uvs = np.stack([(ab[:, 0] - a0) / (a1 - a0), (ab[:, 1] - b0) / (b1 - b0)], axis=1)
+    return vertices, polygon, uvs, texture, photo, names
+
+
+class EPIPOLE_OT_planar_face(bpy.types.Operator):
+    """One planar polygon through 3 or more selected solved points, textured from the best photo"""
+
+    bl_idname = "epipole.planar_face"
+    bl_label = "Planar Face"
+    bl_options = {"REGISTER", "UNDO"}
+
+    size: IntProperty(name="Texture size", default=512, min=16, max=MAX_TEXTURE)
+
+    def execute(self, context):
+        try:
+            vertices, polygon, uvs, texture, photo, names = build_planar_face(context, self.size)
+        except EpipoleError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        obj = new_mesh_object(context, "Epipole Plane", vertices, [polygon], [uvs[polygon]])
+        image, where = write_image(f"Epipole Plane {photo.name}", texture, context)
+        obj.data.materials.append(image_material(image.name, image))
+        self.report({"INFO"}, f"planar face of {len(polygon)} corners, texture from photo {photo.name!r} ({where})")
+        return {"FINISHED"}
+
+
+# --------------------------------------------------------------------------- bake
+
+
+def mesh_arrays(obj):
+    """``(vertices (V, 3) world, triangles (T, 3), uvs (T, 3, 2) or None, polygon_of (T,))``."""
+    mesh = obj.data
+    mesh.calc_loop_triangles()
+    V = np.empty(len(mesh.vertices) * 3, dtype=np.float64)
+    mesh.vertices.foreach_get("co", V)
+    V = V.reshape(-1, 3)
+    M = np.array(obj.matrix_world, dtype=np.float64)
+    V = V @ M[:3, :3].T + M[:3, 3]
+    T = len(mesh.loop_triangles)
+    tri = np.empty(T * 3, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("vertices", tri)
+    loops = np.empty(T * 3, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("loops", loops)
+    poly = np.empty(T, dtype=np.int64)
+    mesh.loop_triangles.foreach_get("polygon_index", poly)
+    uvs = None
+    layer = mesh.uv_layers.active
+    if layer is not None:
+        all_uv = np.empty(len(mesh.loops) * 2, dtype=np.float64)
+        layer.data.foreach_get("uv", all_uv)
+        uvs = all_uv.reshape(-1, 2)[loops].reshape(T, 3, 2)
+    return V, tri.reshape(T, 3), uvs, poly
+
+
+def atlas_unwrap_plan(obj):
+    """For a mesh without UVs: ``(bm, vertices (V, 3) world, triangles (T, 3), uvs (T, 3, 2))``
+    of the triangulated mesh with an ``atlas_uvs`` atlas; the mesh is not changed yet
+    (:func:`apply_unwrap` writes it once the bake has succeeded)."""
+    import bmesh
+
+    solver = _solver()
+    bm = bmesh.new()
+    bm.from_mesh(obj.data)
+    bmesh.ops.triangulate(bm, faces=bm.faces[:])
+    bm.verts.index_update()
+    V = np.array([v.co[:] for v in bm.verts], dtype=np.float64)
+    F = np.array([[v.index for v in f.verts] for f in bm.faces], dtype=np.int64)
+    try:
+        uvs = solver.mesh.atlas_uvs(V, F)
+    except solver.SolverError:
+        bm.free()
+        raise
+    M = np.array(obj.matrix_world, dtype=np.float64)
+    return bm, V @ M[:3, :3].T + M[:3, 3], F, uvs
+
+
+def apply_unwrap(obj, bm, uvs):
+    """Write the triangulated mesh and its atlas (loop order = face order x 3)."""
+    mesh = obj.data
+    bm.to_mesh(mesh)
+    bm.free()
+    mesh.update()
+    _set_uvs(mesh, uvs.reshape(-1, 2))
+
+
+class EPIPOLE_OT_bake_texture(bpy.types.Operator):
+    """Bake an image texture for the active mesh from all solved photos"""
+
+    bl_idname = "epipole.bake_texture"
+    bl_label = "Bake Texture from Photos"
+    bl_options = {"REGISTER", "UNDO"}
+
+    size: IntProperty(name="Size", default=1024, min=16, max=MAX_TEXTURE)
+    mode: EnumProperty(name="Mode", items=[("blend", "Blend", "Weighted mean over the photos"),
+                                          ("best", "Best photo", "Per face, the photo seeing it best")],
+                       default="blend")
+    padding: IntProperty(name="Padding", default=4, min=0, max=64)
+
+    def execute(self, context):
+        solver = _solver()
+        obj = context.active_object
+        if obj is None or obj.type != "MESH" or len(obj.data.polygons) == 0:
+            self.report({"ERROR"}, "select a mesh object with faces to bake")
+            return {"CANCELLED"}
+        ep = context.scene.epipole
+        try:
+            photos = []
+            for ph in ep.photos:
+                cam = photo_camera(ph)
+                if cam is None:
+                    continue
+                pixels = read_photo_pixels(ph)
+                if pixels.shape[:2] != (ph.height, ph.width):
+                    raise EpipoleError(f"photo {ph.name!r}: its file is {pixels.shape[1]} x {pixels.shape[0]}, "
+                                       f"the project expects {ph.width} x {ph.height}")
+                photos.append((ph, cam, pixels))
+            if not photos:
+                raise EpipoleError("no solved photo: solve the cameras first")
+        except EpipoleError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        unwrap = None
+        if obj.data.uv_layers.active is None:
+            try:
+                unwrap = atlas_unwrap_plan(obj)
+            except solver.SolverError as exc:
+                self.report({"ERROR"}, f"mesh {obj.name!r} could not be unwrapped: {exc}")
+                return {"CANCELLED"}
+            V, tri, uvs = unwrap[1:]
+            poly = np.arange(len(tri))
+        else:
+            V, tri, uvs, poly = mesh_arrays(obj)
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        try:
+            texture, coverage, report = solver.bake.bake_texture(
+                V, tri, uvs, [(c, p) for _, c, p in photos], (self.size, self.size), mode=self.mode,
+                padding=self.padding, progress=lambda f, _m="": wm.progress_update(int(1000 * f)))
+        except solver.SolverError as exc:
+            if unwrap is not None:
+                unwrap[0].free()
+            self.report({"ERROR"}, f"mesh {obj.name!r}: {exc}")
+            return {"CANCELLED"}
+        finally:
+            wm.progress_end()
+        if unwrap is not None:
+            apply_unwrap(obj, unwrap[0], unwrap[3])
+            obj["epipole_unwrapped"] = True
+            self.report({"WARNING"}, f"mesh {obj.name!r} had no UVs: triangulated and unwrapped automatically")
+        image, where = write_image(f"{obj.name} baked", texture, context)
+        mat = image_material(f"{obj.name} baked", image)
+        obj.data.materials.clear()
+        obj.data.materials.append(mat)
+        unseen = np.unique(poly[np.asarray(report["unseen_faces"], dtype=np.int64).ravel()]) \
+            if len(report["unseen_faces"]) else np.empty(0, np.int64)
+        obj["epipole_unseen_faces"] = len(unseen)
+        if len(unseen):
+            self.report({"WARNING"}, f"{len(unseen)} faces of {obj.name!r} are seen by no photo "
+                        f"(left neutral grey): {unseen[:10].tolist()}")
+        self.report({"INFO"}, f"baked {self.size} x {self.size} from {len(photos)} photos, "
+                    f"{report['texels_covered']} texels covered; image {where}")
+        return {"FINISHED"}
+
+
+# --------------------------------------------------------------------------- register
+
+classes = (EPIPOLE_OT_delaunay_mesh, EPIPOLE_OT_planar_face, EPIPOLE_OT_bake_texture)
+
+register, unregister = bpy.utils.register_classes_factory(classes)

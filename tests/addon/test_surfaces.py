@@ -1,0 +1,274 @@
+"""Surfaces operators on a solved synthetic scene (solve_helpers): Delaunay mesh, planar face,
+texture bake compared with an analytic texture; bad input (no UVs, missing photo file)."""
+
+import os
+
+import numpy as np
+import pytest
+from epipole_helpers import census
+from solve_helpers import PHOTOS, build_scene
+
+# The wall of the bake test, in true world coordinates: X = C0 + a EU + b EV, (a, b) in [0, 1].
+C0 = np.array([-1.5, 0.3, -0.2])
+EU = np.array([3.0, 0.0, 0.0])
+EV = np.array([0.0, 0.0, 1.8])
+# The issue asks >= 28 dB; 40 dB is used. The texture is smooth (periods >= 0.6 m, texels 2.3 cm,
+# photo pixels ~1 cm), so bilinear resampling errs < 1e-3; 8-bit photos and image add ~2e-3 RMS
+# (~54 dB); a solve with exact marks puts cameras within 1e-3 px. Measured: 58 dB (blend), both
+# bpy 4.5 and 5.0. A wrong row flip, UV or camera convention gives < 15 dB.
+PSNR_MIN_DB = 40.0
+
+
+def wall_texture(a, b):
+    return np.stack([0.5 + 0.35 * np.sin(2 * np.pi * (2 * a + b)),
+                     0.5 + 0.35 * np.cos(2 * np.pi * 3 * b),
+                     0.5 + 0.3 * np.sin(2 * np.pi * a) * np.cos(2 * np.pi * b)], axis=-1)
+
+
+@pytest.fixture
+def solved(bpy, dev_addon, tmp_path):
+    bpy.ops.wm.read_homefile(use_empty=True)
+    cameras, X, names, marks = build_scene(bpy, tmp_path)
+    assert bpy.ops.epipole.solve() == {"FINISHED"}
+    yield bpy, cameras, X, names, marks
+    bpy.ops.wm.read_homefile(use_empty=True)
+
+
+def test_delaunay_mesh_vertices_on_points_faces_towards_photo(solved):
+    bpy, cameras, X, names, marks = solved
+    ep = bpy.context.scene.epipole
+    assert bpy.ops.epipole.delaunay_mesh() == {"FINISHED"}
+    obj = next(o for o in bpy.data.objects if o.name.startswith("Epipole Mesh "))
+    photo = ep.photos[obj.name.removeprefix("Epipole Mesh ")]
+    mesh = obj.data
+    xyz = {p.name: np.array(p.xyz) for p in ep.points}
+    V = np.array([v.co[:] for v in mesh.vertices])
+    vnames = [obj.vertex_groups[v.groups[0].group].name for v in mesh.vertices]
+    assert np.allclose(V, [xyz[n] for n in vnames], atol=1e-5)
+    # every point marked in the photo (all lie inside or on the hull of the marks) is a vertex of a face
+    used = {vnames[i] for p in mesh.polygons for i in p.vertices}
+    assert used == {pt for (ph, pt) in marks if ph == photo.name}
+    centre = np.array(photo.camera.matrix_world.translation)
+    for p in mesh.polygons:
+        assert np.dot(np.array(p.normal), centre - np.array(p.center)) > 0
+    assert mesh.uv_layers.active is not None and len(mesh.polygons) >= len(names)
+
+
+def test_planar_face_is_one_planar_polygon(solved):
+    bpy = solved[0]
+    ep = bpy.context.scene.epipole
+    for p in list(ep.points)[:6]:
+        p.empty.select_set(True)
+    before = len(bpy.data.objects)
+    assert bpy.ops.epipole.planar_face(size=64) == {"FINISHED"}
+    assert len(bpy.data.objects) == before + 1
+    obj = bpy.data.objects["Epipole Plane"]
+    assert len(obj.data.polygons) == 1
+    V = np.array([v.co[:] for v in obj.data.vertices], dtype=np.float64)
+    centred = V - V.mean(axis=0)
+    normal = np.linalg.svd(centred)[2][2]
+    assert np.abs(centred @ normal).max() < 1e-6 * max(1.0, np.abs(V).max())  # float32 storage
+    image = obj.data.materials[0].node_tree.nodes["Image Texture"].image
+    assert image is not None and tuple(image.size)[0] > 0
+
+
+def _umeyama(src, dst):
+    """Similarity ``dst ~ s R src + t``."""
+    ms, md = src.mean(0), dst.mean(0)
+    U, S, Vt = np.linalg.svd((dst - md).T @ (src - ms))
+    D = np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    s = np.trace(np.diag(S) @ D) / ((src - ms) ** 2).sum()
+    return s, R, md - s * R @ ms
+
+
+def _render_wall(cam):
+    jj, ii = np.mgrid[0:cam.height, 0:cam.width]
+    px = np.stack([ii.ravel() + 0.5, jj.ravel() + 0.5], axis=1)
+    xn = cam.normalized_from_pixels(px)
+    dirs = np.column_stack([xn, np.ones(len(xn))]) @ cam.R
+    n = np.cross(EU, EV)
+    lam = ((C0 - cam.center) @ n) / (dirs @ n)
+    P = cam.center + lam[:, None] * dirs
+    a = (P - C0) @ EU / (EU @ EU)
+    b = (P - C0) @ EV / (EV @ EV)
+    img = np.full((len(px), 3), 0.1)
+    hit = (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1) & (lam > 0)
+    img[hit] = wall_texture(a[hit], b[hit])
+    return img.reshape(cam.height, cam.width, 3)
+
+
+def _save_png(bpy, path, rgb):
+    H, W = rgb.shape[:2]
+    img = bpy.data.images.new("wall-photo", W, H)
+    rgba = np.ones((H, W, 4), dtype=np.float32)
+    rgba[..., :3] = rgb[::-1]
+    img.pixels.foreach_set(rgba.ravel())
+    img.filepath_raw = str(path)
+    img.file_format = "PNG"
+    img.save()
+    bpy.data.images.remove(img)
+
+
+def _wall_object(bpy, s, R, t, uvs=True):
+    corners = np.array([C0, C0 + EU, C0 + EU + EV, C0 + EV])
+    mesh = bpy.data.meshes.new("wall")
+    mesh.from_pydata([tuple(s * R @ c + t) for c in corners], [], [(0, 1, 2, 3)])
+    if uvs:
+        layer = mesh.uv_layers.new(name="UVMap")
+        layer.data.foreach_set("uv", np.array([0, 0, 1, 0, 1, 1, 0, 1], dtype=np.float32))
+    obj = bpy.data.objects.new("wall", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    return obj
+
+
+def _wall_scene(bpy, cameras, X, tmp_path):
+    """Photo files replaced by renders of the wall through the true cameras; returns (s, R, t)
+    from the true frame to the solved one."""
+    ep = bpy.context.scene.epipole
+    solved = np.array([ep.points[f"p{j:02d}"].xyz[:] for j in range(len(X))])
+    s, R, t = _umeyama(X, solved)
+    assert np.abs(s * X @ R.T + t - solved).max() < 1e-3
+    for (name, *_), cam in zip(PHOTOS, cameras, strict=True):
+        _save_png(bpy, tmp_path / name, _render_wall(cam))
+    return s, R, t
+
+
+@pytest.mark.parametrize("mode", ["blend", "best"])
+def test_bake_reproduces_the_analytic_texture(solved, tmp_path, mode):
+    bpy, cameras, X, names, marks = solved
+    s, R, t = _wall_scene(bpy, cameras, X, tmp_path)
+    obj = _wall_object(bpy, s, R, t)
+    size = 128
+    saved = mode == "best"  # one run with a saved .blend: the PNG is written beside it
+    if saved:
+        bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "scene.blend"))
+    assert bpy.ops.epipole.bake_texture(size=size, mode=mode) == {"FINISHED"}
+    image = obj.data.materials[0].node_tree.nodes["Image Texture"].image
+    assert tuple(image.size) == (size, size)
+    if saved:
+        path = bpy.path.abspath(image.filepath)
+        assert os.path.dirname(path) == str(tmp_path) and path.endswith(".png")
+        assert os.path.isfile(path) and image.packed_file is None
+    else:
+        assert image.packed_file is not None
+    got = np.empty(size * size * 4, dtype=np.float32)
+    image.pixels.foreach_get(got)
+    got = got.reshape(size, size, 4)[::-1, :, :3]
+    a, b = np.meshgrid((np.arange(size) + 0.5) / size, 1.0 - (np.arange(size) + 0.5) / size)
+    truth = wall_texture(a, b)
+    # covered texels: the wall point is well inside at least one photo
+    P = C0 + a.ravel()[:, None] * EU + b.ravel()[:, None] * EV
+    seen = np.zeros(len(P), dtype=bool)
+    for cam in cameras:
+        px = cam.project(P)
+        seen |= (px[:, 0] > 6) & (px[:, 0] < cam.width - 6) & (px[:, 1] > 6) & (px[:, 1] < cam.height - 6)
+    seen &= (np.abs(a.ravel() - 0.5) < 0.49) & (np.abs(b.ravel() - 0.5) < 0.49)  # off the seam padding
+    assert seen.mean() > 0.5
+    mse = np.mean((got.reshape(-1, 3)[seen] - truth.reshape(-1, 3)[seen]) ** 2)
+    psnr = 10 * np.log10(1.0 / mse)
+    print(f"bake PSNR {psnr:.1f} dB on {seen.sum()} texels")
+    assert psnr >= PSNR_MIN_DB, psnr
+    assert obj["epipole_unseen_faces"] == 0
+
+
+def test_bake_unwraps_a_mesh_without_uvs(solved, tmp_path):
+    bpy, cameras, X, *_ = solved
+    s, R, t = _wall_scene(bpy, cameras, X, tmp_path)
+    obj = _wall_object(bpy, s, R, t, uvs=False)
+    assert obj.data.uv_layers.active is None
+    assert bpy.ops.epipole.bake_texture(size=64) == {"FINISHED"}
+    assert obj.data.uv_layers.active is not None and obj["epipole_unwrapped"]
+    assert len(obj.data.polygons) == 2  # triangulated for the atlas
+
+
+def test_missing_photo_file_is_reported_and_scene_unchanged(solved, tmp_path):
+    bpy, cameras, X, *_ = solved
+    obj = _wall_object(bpy, 1.0, np.eye(3), np.zeros(3), uvs=False)  # not unwrapped on error either
+    os.remove(tmp_path / "c.png")
+    before = (census(bpy), len(bpy.data.images), len(bpy.data.materials), len(obj.data.materials),
+              len(obj.data.polygons), len(obj.data.uv_layers))
+    with pytest.raises(RuntimeError, match="Error: photo 'c.png': its file .* is missing"):
+        bpy.ops.epipole.bake_texture(size=32)
+    assert before == (census(bpy), len(bpy.data.images), len(bpy.data.materials), len(obj.data.materials),
+                      len(obj.data.polygons), len(obj.data.uv_layers))
+
+
+def _named_edges(obj):
+    group = {g.index: g.name for g in obj.vertex_groups}
+    names = [group[v.groups[0].group] for v in obj.data.vertices]
+    return {frozenset((names[a], names[b])) for a, b in (e.vertices for e in obj.data.edges)}
+
+
+def test_delaunay_mesh_keeps_artist_edges_and_rejects_unknown_points(solved):
+    bpy = solved[0]
+    ep = bpy.context.scene.epipole
+    assert bpy.ops.epipole.delaunay_mesh(photo="a.png", min_angle_deg=0.0) == {"FINISHED"}
+    plain = _named_edges(bpy.data.objects["Epipole Mesh a.png"])
+    # an edge the plain Delaunay triangulation does not have (the constraint must change it)
+    names = sorted({n for e in plain for n in e})
+    edge = next((a, b) for a in names for b in names if a < b and frozenset((a, b)) not in plain)
+    assert bpy.ops.epipole.delaunay_mesh(photo="a.png", edges=f"{edge[0]}-{edge[1]}",
+                                         min_angle_deg=0.0) == {"FINISHED"}
+    constrained = _named_edges(bpy.data.objects["Epipole Mesh a.png.001"])
+    assert frozenset(edge) in constrained
+    before = census(bpy)
+    with pytest.raises(RuntimeError, match="Error: point 'nope' of an edge is not marked in photo 'a.png'"):
+        bpy.ops.epipole.delaunay_mesh(photo="a.png", edges="p00-nope")
+    assert census(bpy) == before
+    assert ep.photos["a.png"].solved
+
+
+def test_face_seen_by_no_photo_is_reported_and_left_neutral(solved, tmp_path):
+    bpy, cameras, X, *_ = solved
+    s, R, t = _wall_scene(bpy, cameras, X, tmp_path)
+    # the wall (UV left half) and a quad behind it facing away from every camera (UV right half)
+    back = C0 + np.array([0.0, 0.5, 0.0])
+    corners = np.array([C0, C0 + EU, C0 + EU + EV, C0 + EV, back, back + EV, back + EU + EV, back + EU])
+    mesh = bpy.data.meshes.new("two")
+    mesh.from_pydata([tuple(s * R @ c + t) for c in corners], [], [(0, 1, 2, 3), (4, 5, 6, 7)])
+    uv = [0, 0, 0.45, 0, 0.45, 1, 0, 1, 0.55, 0, 0.55, 1, 1, 1, 1, 0]
+    mesh.uv_layers.new(name="UVMap").data.foreach_set("uv", np.array(uv, dtype=np.float32))
+    obj = bpy.data.objects.new("two", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    size = 64
+    assert bpy.ops.epipole.bake_texture(size=size) == {"FINISHED"}
+    assert obj["epipole_unseen_faces"] == 1
+    image = obj.data.materials[0].node_tree.nodes["Image Texture"].image
+    got = np.empty(size * size * 4, dtype=np.float32)
+    image.pixels.foreach_get(got)
+    got = got.reshape(size, size, 4)[:, :, :3]
+    assert np.allclose(got[4:-4, 40:-4], 0.5, atol=0.01)  # neutral grey inside the back face
+    assert np.abs(got[4:-4, 4:24] - 0.5).max() > 0.2  # the wall got the photos' texture
+
+
+def test_planar_face_texture_is_the_rectified_wall(solved, tmp_path):
+    bpy, cameras, X, *_ = solved
+    s, R, t = _wall_scene(bpy, cameras, X, tmp_path)
+    ep = bpy.context.scene.epipole
+    for p in ep.points:  # only the wall's corners count as solved points (none selected: all used)
+        p.solved = False
+    for k, c in enumerate([C0 + 0.1 * EU + 0.1 * EV, C0 + 0.9 * EU + 0.1 * EV, C0 + 0.9 * EU + 0.9 * EV,
+                           C0 + 0.1 * EU + 0.9 * EV]):
+        p = ep.points.add()
+        p.name, p.solved, p.xyz = f"w{k}", True, tuple(s * R @ c + t)
+    assert bpy.ops.epipole.planar_face(size=96) == {"FINISHED"}
+    obj = bpy.data.objects["Epipole Plane"]
+    V = np.array([v.co[:] for v in obj.data.vertices])
+    loops = [obj.data.loops[i].vertex_index for i in obj.data.polygons[0].loop_indices]
+    uv = np.array([obj.data.uv_layers.active.data[i].uv[:] for i in obj.data.polygons[0].loop_indices])
+    A, *_ = np.linalg.lstsq(np.column_stack([uv, np.ones(len(uv))]), V[loops], rcond=None)  # uv -> world
+    image = obj.data.materials[0].node_tree.nodes["Image Texture"].image
+    W, H = image.size
+    got = np.empty(W * H * 4, dtype=np.float32)
+    image.pixels.foreach_get(got)
+    got = got.reshape(H, W, 4)[:, :, :3]  # bottom row first: row r is v = (r + 0.5) / H
+    u, v = np.meshgrid((np.arange(W) + 0.5) / W, (np.arange(H) + 0.5) / H)
+    P = np.column_stack([u.ravel(), v.ravel(), np.ones(u.size)]) @ A
+    Pt = (P - t) @ R / s  # back to the true frame
+    a = (Pt - C0) @ EU / (EU @ EU)
+    b = (Pt - C0) @ EV / (EV @ EV)
+    mse = np.mean((got.reshape(-1, 3) - wall_texture(a, b)) ** 2)
+    assert 10 * np.log10(1.0 / mse) >= PSNR_MIN_DB
