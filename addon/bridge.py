@@ -639,3 +639,32 @@ def solve_photos(context, project, photo_dir=None, progress=None, cancel=None):
     if solved:
         look_through(context, solved[0])
     return result
+
+
+def read_photo_pixels(photo):
+    """The photo's pixels as ``(H, W, 3)`` float32, top row first (Blender stores bottom row
+    first, RGBA). Raises :class:`EpipoleError` naming the photo if its file is missing,
+    unreadable or not the size the project says."""
+    path = bpy.path.abspath(photo.filepath) if photo.filepath else ""
+    if not path or not os.path.isfile(path):
+        raise EpipoleError(f"photo {photo.name!r}: its file {path!r} is missing; find it or remove the photo")
+    try:
+        image = bpy.data.images.load(path, check_existing=False)
+    except RuntimeError as exc:
+        raise EpipoleError(f"photo {photo.name!r} cannot be read: {exc}") from exc
+    import numpy as np
+
+    try:
+        w, h = image.size
+        if (w, h) != (photo.width, photo.height):
+            raise EpipoleError(f"photo {photo.name!r}: its file is {w} x {h} pixels but the project says "
+                               f"{photo.width} x {photo.height}; import it again")
+        channels = image.channels
+        buf = np.empty(w * h * channels, dtype=np.float32)
+        image.pixels.foreach_get(buf)
+    finally:
+        bpy.data.images.remove(image)
+    rgba = buf.reshape(h, w, channels)[::-1]
+    if channels >= 3:
+        return np.ascontiguousarray(rgba[:, :, :3])
+    return np.ascontiguousarray(np.repeat(rgba[:, :, :1], 3, axis=2))

@@ -118,33 +118,6 @@ def _solver_module(name):
     return importlib.import_module(f"{__package__.rpartition('.')[0]}.solver.{name}")
 
 
-def read_photo_pixels(photo):
-    """The photo's pixels as ``(H, W, 3)`` float32, top row first (Blender stores bottom row
-    first, RGBA). Raises :class:`EpipoleError` naming the photo if its file is missing,
-    unreadable or not the size the project says."""
-    path = bpy.path.abspath(photo.filepath) if photo.filepath else ""
-    if not path or not os.path.isfile(path):
-        raise EpipoleError(f"photo {photo.name!r}: its file {path!r} is missing; find it or remove the photo")
-    try:
-        image = bpy.data.images.load(path, check_existing=False)
-    except RuntimeError as exc:
-        raise EpipoleError(f"photo {photo.name!r} cannot be read: {exc}") from exc
-    try:
-        w, h = image.size
-        if (w, h) != (photo.width, photo.height):
-            raise EpipoleError(f"photo {photo.name!r}: its file is {w} x {h} pixels but the project says "
-                               f"{photo.width} x {photo.height}; import it again")
-        channels = image.channels
-        buf = np.empty(w * h * channels, dtype=np.float32)
-        image.pixels.foreach_get(buf)
-    finally:
-        bpy.data.images.remove(image)
-    rgba = buf.reshape(h, w, channels)[::-1]
-    if channels >= 3:
-        return np.ascontiguousarray(rgba[:, :, :3])
-    return np.ascontiguousarray(np.repeat(rgba[:, :, :1], 3, axis=2))
-
-
 # --------------------------------------------------------------------------- computation
 
 
@@ -213,6 +186,8 @@ def compute_panorama(context, progress=None):
         frame = centred_frame(sol, frame)
     G = blender_from_solver_world(frame)
     projection = output_projection(sol, settings, frame)
+    from .bridge import read_photo_pixels
+
     images = [read_photo_pixels(p) for p in photos]
     report(0.6, "photos read")
     gains = pr.exposure_gains(images, sol, frame=frame) if settings.exposure else None

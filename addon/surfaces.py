@@ -47,31 +47,6 @@ def photo_camera(photo):
     return _photo_camera(photo)
 
 
-def read_photo_pixels(photo):
-    """The photo's pixels ``(H, W, 3)`` float32 in [0, 1], top row first. Raises
-    :class:`EpipoleError` naming the photo when its file is missing or unreadable."""
-    path = bpy.path.abspath(photo.filepath) if photo.filepath else ""
-    if not path or not os.path.isfile(path):
-        raise EpipoleError(f"photo {photo.name!r}: its file {path!r} is missing; find it or remove the photo")
-    try:
-        img = bpy.data.images.load(path, check_existing=False)
-    except RuntimeError as exc:
-        raise EpipoleError(f"photo {photo.name!r}: cannot read {path!r}: {exc}") from exc
-    try:
-        w, h = img.size
-        channels = img.channels
-        buf = np.empty(w * h * channels, dtype=np.float32)
-        img.pixels.foreach_get(buf)
-    finally:
-        bpy.data.images.remove(img)
-    if w == 0 or h == 0:
-        raise EpipoleError(f"photo {photo.name!r}: {path!r} has no pixels")
-    rgba = buf.reshape(h, w, channels)[::-1]
-    if channels == 1:
-        rgba = np.repeat(rgba, 3, axis=2)
-    return np.ascontiguousarray(rgba[:, :, :3])
-
-
 def write_image(name, texture, context):
     """A new Blender image from ``texture (H, W, 3|4)`` (top row first); saved as PNG beside
     the .blend when it is saved, else packed. Returns ``(image, where)``."""
@@ -257,6 +232,8 @@ class EPIPOLE_OT_delaunay_mesh(bpy.types.Operator):
 
 def build_planar_face(context, texture_size=512):
     """``(vertices, polygon, uvs (k, 2), texture (H, W, 3), photo, names)``; no scene change."""
+    from . import bridge
+
     solver = _solver()
     ep = context.scene.epipole
     points = selected_points(context)
@@ -284,7 +261,7 @@ def build_planar_face(context, texture_size=512):
         span = max(a1 - a0, b1 - b0)
         W = max(8, int(round(texture_size * (a1 - a0) / span)))
         H = max(8, int(round(texture_size * (b1 - b0) / span)))
-        pixels = read_photo_pixels(photo)
+        pixels = bridge.read_photo_pixels(photo)
         texture = solver.mesh.rectify_plane_texture(pixels, cam, frame, (a0, b0, a1, b1), (W, H))
     except solver.SolverError as exc:
         raise EpipoleError(f"planar face of points {', '.join(names[:6])}: {exc}") from exc
@@ -387,6 +364,8 @@ class EPIPOLE_OT_bake_texture(bpy.types.Operator):
     padding: IntProperty(name="Padding", default=4, min=0, max=64)
 
     def execute(self, context):
+        from . import bridge
+
         solver = _solver()
         obj = context.active_object
         if obj is None or obj.type != "MESH" or len(obj.data.polygons) == 0:
@@ -399,7 +378,7 @@ class EPIPOLE_OT_bake_texture(bpy.types.Operator):
                 cam = photo_camera(ph)
                 if cam is None:
                     continue
-                pixels = read_photo_pixels(ph)
+                pixels = bridge.read_photo_pixels(ph)
                 if pixels.shape[:2] != (ph.height, ph.width):
                     raise EpipoleError(f"photo {ph.name!r}: its file is {pixels.shape[1]} x {pixels.shape[0]}, "
                                        f"the project expects {ph.width} x {ph.height}")

@@ -158,7 +158,7 @@ def test_build_panorama_cameras_image_and_world(fresh, tmp_path):
     pr = addon_module("panorama")
     from solver.panorama_render import equirectangular, render_panorama, sample_bilinear
 
-    photos_px = [pr.read_photo_pixels(ep.photos[n]) for n in NAMES]
+    photos_px = [addon_module("bridge").read_photo_pixels(ep.photos[n]) for n in NAMES]
     truth = SimpleNamespace(rotations=R_true @ T[0].T, focals=np.full(8, FOCAL),
                             principal_points=np.tile([W / 2, H / 2], (8, 1)), k1=np.zeros(8),
                             sizes=np.tile([W, H], (8, 1)).astype(float), photo_names=NAMES)
@@ -321,7 +321,6 @@ def test_cycles_render_through_a_photo_camera_of_the_world_panorama_shows_the_ph
     scene.view_settings.look = "None"
     scene.view_settings.exposure, scene.view_settings.gamma = 0.0, 1.0
     scene.render.image_settings.file_format = "PNG"
-    pr = addon_module("panorama")
     for name in (NAMES[0], NAMES[5]):
         assert bpy.ops.epipole.look_through_photo(photo=name) == {"FINISHED"}
         out = tmp_path / f"render_{name}"
@@ -330,7 +329,7 @@ def test_cycles_render_through_a_photo_camera_of_the_world_panorama_shows_the_ph
         img = bpy.data.images.load(str(out), check_existing=False)
         got = image_rgba(img)[..., :3]
         bpy.data.images.remove(img)
-        photo = pr.read_photo_pixels(scene.epipole.photos[name])
+        photo = addon_module("bridge").read_photo_pixels(scene.epipole.photos[name])
         value = psnr(got, photo)
         mirrored = psnr(got, photo[:, ::-1])
         print(f"Cycles render through {name}: PSNR {value:.2f} dB (mirrored photo: {mirrored:.2f} dB)")

@@ -246,7 +246,7 @@ def test_panoramas_match_cycles_panoramic_camera(fresh, tmp_path):
         bridge.set_mark(ep.photos[NAMES[j]], f"p{q:04d}", float(x), float(y))
     bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "pano.blend"))
     pr = addon_module("panorama")
-    photos_px = [pr.read_photo_pixels(ep.photos[n]) for n in NAMES]
+    photos_px = [addon_module("bridge").read_photo_pixels(ep.photos[n]) for n in NAMES]
     # true cameras as solver rotations (world -> camera) in the true Blender world
     R_true = np.array([solver_rotation_from_blender(np.array(c.matrix_world)[:3, :3]) for c in cams])
     truth = SimpleNamespace(rotations=R_true, focals=np.full(8, FOCAL),
