@@ -419,6 +419,21 @@ def _write_tracking_camera(photo, K, dist, sensor_mm):
     return None
 
 
+def place_point(scene, point, xyz):
+    """Mark ``point`` solved at ``xyz`` and create or move its empty in ``Epipole Points``."""
+    point.solved = True
+    point.xyz = xyz
+    empty = point.empty
+    if empty is None or bpy.data.objects.get(empty.name) is None:
+        empty = bpy.data.objects.new(point.name, None)
+        empty.empty_display_type = "PLAIN_AXES"
+        empty.empty_display_size = 0.05
+        _points_collection(scene).objects.link(empty)
+        point.empty = empty
+    empty.location = xyz
+    return empty
+
+
 def apply_result(context, result_json):
     """Apply a contract result (dict, path or an object with ``to_json()``) to the scene.
 
@@ -487,7 +502,6 @@ def apply_result(context, result_json):
         group.K = (cam["fx"], cam.get("skew") or 0.0, cam["cx"], 0.0, cam["fy"], cam["cy"], 0.0, 0.0, 1.0)
         group.dist = (list(cam.get("dist") or ()) + [0.0] * 5)[:5]
 
-    points_coll = None
     for entry in doc.get("points") or []:
         name = entry.get("name")
         point = ep.points.get(name) or ep.points.add()
@@ -496,18 +510,8 @@ def apply_result(context, result_json):
         point.solved = xyz is not None
         point.rms = entry["rms"] if entry.get("rms") is not None else -1.0
         point.angle_deg = entry["angle_deg"] if entry.get("angle_deg") is not None else -1.0
-        if xyz is None:
-            continue
-        point.xyz = xyz
-        empty = point.empty
-        if empty is None or bpy.data.objects.get(empty.name) is None:
-            points_coll = points_coll or _points_collection(scene)
-            empty = bpy.data.objects.new(name, None)
-            empty.empty_display_type = "PLAIN_AXES"
-            empty.empty_display_size = 0.05
-            points_coll.objects.link(empty)
-            point.empty = empty
-        empty.location = xyz
+        if xyz is not None:
+            place_point(scene, point, xyz)
 
     ep.mark_results.clear()
     for m in doc.get("marks") or []:

@@ -11,9 +11,13 @@ scene is touched, so an error, reported naming the photo or point, leaves the sc
 * ``epipole.planar_face``: 3+ selected solved points -> least-squares plane, one polygon
   (``planar_polygon``, 3.3), UVs in the plane frame and a rectified texture from the photo that
   sees the plane most frontally (``rectify_plane_texture``, eq. 158-165).
+* ``epipole.place_on_plane`` ("extend", 3.3): a point marked in the photos and known to lie on the
+  plane of the selected solved points is placed where its rays meet that plane
+  (``solver.mesh.place_on_plane``), e.g. a window corner seen in one photo only.
 * ``epipole.bake_texture``: the active mesh (any), baked from every solved photo
-  (``solver.bake.bake_texture``, 3.2); a mesh without UVs is triangulated and unwrapped with
-  ``atlas_uvs`` (reported). The image is saved as PNG beside the .blend, or packed when the
+  (``solver.bake.bake_texture``, 3.2); a mesh without UVs is unwrapped with
+  ``polygon_atlas_uvs``, one chart per face at one texel density (reported). The image is saved
+  as PNG beside the .blend, or packed when the
   file is unsaved.
 
 Image rows: solver textures and photos are top row first (row 0 = v 1); Blender's
@@ -137,7 +141,32 @@ def best_marking_photo(context, points):
 # --------------------------------------------------------------------------- Delaunay mesh
 
 
-def build_delaunay(context, photo_name="", edges=(), min_angle_deg=1.0):
+def constrained_delaunay(xy, edges, names, photo_name):
+    """Faces ``(F, 3)`` of the constrained Delaunay triangulation of the marks ``xy (N, 2)`` with the
+    artist's ``edges (E, 2)`` (``mathutils.geometry.delaunay_2d_cdt``, the true CDT, rather than the
+    solver's edge flips). Crossing edges would need a vertex no mark has: refused, naming them."""
+    from mathutils import Vector
+    from mathutils.geometry import delaunay_2d_cdt
+
+    # Pixel y points down; the CDT's orientation does not matter, delaunay_mesh re-orients faces.
+    verts = [Vector((float(x), float(y))) for x, y in xy]
+    out_verts, _, out_faces, orig_verts, orig_edges, _ = delaunay_2d_cdt(
+        verts, [tuple(map(int, e)) for e in edges], [], 0, 1e-9 * float(np.ptp(xy) or 1.0), True)
+    vertex_of = []
+    for i, originals in enumerate(orig_verts):
+        if not originals:
+            crossing = [f"{names[a]}-{names[b]}" for k, (a, b) in enumerate(edges)
+                        if any(k in oe for oe in orig_edges if oe)]
+            raise EpipoleError(f"photo {photo_name!r}: the edges {', '.join(crossing[:4])} cross in the photo at "
+                               f"pixel ({out_verts[i].x:.1f}, {out_verts[i].y:.1f}); a mesh edge cannot cross "
+                               "another: remove one of them")
+        vertex_of.append(min(originals))
+    faces = [[vertex_of[v] for v in f] for f in out_faces]
+    tris = [(f[0], f[k], f[k + 1]) for f in faces for k in range(1, len(f) - 1)]
+    return np.array(tris, dtype=np.int64).reshape(-1, 3)
+
+
+def build_delaunay(context, photo_name="", edges=(), min_angle_deg=1.0, max_edge_ratio=0.0):
     """``(photo, vertices (N, 3), faces (F, 3), uvs (F, 3, 2), names, info)``; no scene change."""
     from . import bridge
 
@@ -165,15 +194,17 @@ def build_delaunay(context, photo_name="", edges=(), min_angle_deg=1.0):
     xy = np.array([m[1:] for m in marks], dtype=np.float64)
     X = np.array([xyz[n] for n in names], dtype=np.float64)
     index = {n: i for i, n in enumerate(names)}
-    constrained = None
+    constrained, cdt_faces = None, None
     if edges:
         missing = [n for e in edges for n in e if n not in index]
         if missing:
             raise EpipoleError(f"point {missing[0]!r} of an edge is not marked in photo {photo.name!r}")
         constrained = np.array([(index[a], index[b]) for a, b in edges], dtype=np.int64)
+        cdt_faces = constrained_delaunay(xy, constrained, names, photo.name)
     try:
         faces, info = solver.mesh.delaunay_mesh(xy, X, camera=cam, min_angle_deg=min_angle_deg,
-                                                constrained_edges=constrained)
+                                                max_edge_ratio=max_edge_ratio or None,
+                                                constrained_edges=constrained, faces=cdt_faces)
         if len(faces) == 0:
             raise EpipoleError(f"photo {photo.name!r}: every triangle was degenerate")
         uvs = solver.mesh.projected_uvs(cam, X, faces)
@@ -205,12 +236,16 @@ class EPIPOLE_OT_delaunay_mesh(bpy.types.Operator):
     photo: StringProperty(name="Photo", description="Photo whose marks are triangulated (empty = the one "
                           "marking most of the selected points)")
     edges: StringProperty(name="Edges", description="Edges to keep, as point-point pairs separated by commas")
-    min_angle_deg: bpy.props.FloatProperty(name="Min angle", default=1.0, min=0.0, max=30.0)
+    min_angle_deg: bpy.props.FloatProperty(name="Min angle", default=1.0, min=0.0, max=30.0,
+                                           description="Drop triangles whose smallest 3D angle is below this")
+    max_edge_ratio: bpy.props.FloatProperty(
+        name="Max edge ratio", default=0.0, min=0.0, max=100.0,
+        description="Drop triangles whose longest 3D edge is this many times their neighbours' (0 = keep all)")
 
     def execute(self, context):
         try:
             photo, X, faces, uvs, names, info = build_delaunay(
-                context, self.photo, _parse_edges(self.edges), self.min_angle_deg)
+                context, self.photo, _parse_edges(self.edges), self.min_angle_deg, self.max_edge_ratio)
             image = bpy.data.images.load(bpy.path.abspath(photo.filepath), check_existing=True) \
                 if os.path.isfile(bpy.path.abspath(photo.filepath)) else None
         except EpipoleError as exc:
@@ -291,11 +326,97 @@ class EPIPOLE_OT_planar_face(bpy.types.Operator):
         return {"FINISHED"}
 
 
+# --------------------------------------------------------------------------- extend
+
+
+def _names(text):
+    return [n.strip() for n in text.split(",") if n.strip()]
+
+
+def plan_place_on_plane(context, targets, plane_names=()):
+    """``({point name: xyz}, plane point names, photo count per point)`` for "extend" (3.3): each
+    target point, marked in solved photos, goes where its rays meet the least-squares plane of the
+    plane points (``solver.mesh.place_on_plane``). No scene change."""
+    from . import bridge
+
+    solver = _solver()
+    ep = context.scene.epipole
+    if not targets:
+        raise EpipoleError("name the point to place (or make it the active point)")
+    for name in targets:
+        if ep.points.get(name) is None:
+            raise EpipoleError(f"point {name!r} is not in the project")
+    if plane_names:
+        plane = [ep.points.get(n) for n in plane_names]
+        missing = [n for n, p in zip(plane_names, plane, strict=True) if p is None or not p.solved]
+        if missing:
+            raise EpipoleError(f"plane point {missing[0]!r} is not a solved point")
+    else:
+        plane = [p for p in selected_points(context) if p.name not in targets]
+    if len(plane) < 3:
+        raise EpipoleError(f"the plane needs 3 or more solved points (select their empties), got {len(plane)}")
+    X = np.array([tuple(p.xyz) for p in plane], dtype=np.float64)
+    names = [p.name for p in plane]
+    try:
+        normal, d, _ = solver.mesh.fit_plane(X)
+    except solver.SolverError as exc:
+        raise EpipoleError(f"plane of {', '.join(names[:6])}: {exc}") from exc
+    solved_photos = [(ph, photo_camera(ph)) for ph in ep.photos]
+    solved_photos = [(ph, cam) for ph, cam in solved_photos if cam is not None]
+    placed, counts = {}, {}
+    for name in targets:
+        cams, marks = [], []
+        for ph, cam in solved_photos:
+            for n, x, y in bridge.photo_marks(ph):
+                if n == name:
+                    cams.append(cam)
+                    marks.append((x, y))
+        if not cams:
+            raise EpipoleError(f"point {name!r} is marked in no solved photo: mark it in one, then place it")
+        try:
+            placed[name] = solver.mesh.place_on_plane(cams, np.array(marks), (normal, d))
+        except solver.SolverError as exc:
+            raise EpipoleError(f"point {name!r}: {exc}") from exc
+        counts[name] = len(cams)
+    return placed, names, counts
+
+
+class EPIPOLE_OT_place_on_plane(bpy.types.Operator):
+    """Place a point marked in the photos on the plane of the selected solved points ("extend")"""
+
+    bl_idname = "epipole.place_on_plane"
+    bl_label = "Place on Plane"
+    bl_options = {"REGISTER", "UNDO"}
+
+    point: StringProperty(name="Point", description="Point(s) to place, separated by commas "
+                          "(empty = the active point)")
+    plane: StringProperty(name="Plane points", description="Solved points spanning the plane, separated by "
+                          "commas (empty = the selected point empties)")
+
+    def execute(self, context):
+        from . import bridge
+
+        ep = context.scene.epipole
+        targets = _names(self.point) or ([ep.active_point] if ep.active_point else [])
+        try:
+            placed, plane, counts = plan_place_on_plane(context, targets, _names(self.plane))
+        except EpipoleError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        for name, xyz in placed.items():
+            bridge.place_point(context.scene, ep.points[name], tuple(float(v) for v in xyz))
+        context.view_layer.update()
+        self.report({"INFO"}, ", ".join(f"{n!r} placed from {counts[n]} photo(s)" for n in placed)
+                    + f" on the plane of {', '.join(plane[:6])}" + ("..." if len(plane) > 6 else ""))
+        return {"FINISHED"}
+
+
 # --------------------------------------------------------------------------- bake
 
 
-def mesh_arrays(obj):
-    """``(vertices (V, 3) world, triangles (T, 3), uvs (T, 3, 2) or None, polygon_of (T,))``."""
+def mesh_arrays(obj, loop_uvs=None):
+    """``(vertices (V, 3) world, triangles (T, 3), uvs (T, 3, 2) or None, polygon_of (T,))``;
+    UVs from ``loop_uvs (L, 2)`` if given, else from the active UV layer."""
     mesh = obj.data
     mesh.calc_loop_triangles()
     V = np.empty(len(mesh.vertices) * 3, dtype=np.float64)
@@ -312,42 +433,34 @@ def mesh_arrays(obj):
     mesh.loop_triangles.foreach_get("polygon_index", poly)
     uvs = None
     layer = mesh.uv_layers.active
-    if layer is not None:
-        all_uv = np.empty(len(mesh.loops) * 2, dtype=np.float64)
-        layer.data.foreach_get("uv", all_uv)
-        uvs = all_uv.reshape(-1, 2)[loops].reshape(T, 3, 2)
+    if loop_uvs is None and layer is not None:
+        loop_uvs = np.empty(len(mesh.loops) * 2, dtype=np.float64)
+        layer.data.foreach_get("uv", loop_uvs)
+    if loop_uvs is not None:
+        uvs = np.asarray(loop_uvs, dtype=np.float64).reshape(-1, 2)[loops].reshape(T, 3, 2)
     return V, tri.reshape(T, 3), uvs, poly
 
 
-def atlas_unwrap_plan(obj):
-    """For a mesh without UVs: ``(bm, vertices (V, 3) world, triangles (T, 3), uvs (T, 3, 2))``
-    of the triangulated mesh with an ``atlas_uvs`` atlas; the mesh is not changed yet
-    (:func:`apply_unwrap` writes it once the bake has succeeded)."""
-    import bmesh
-
+def polygon_atlas_plan(obj, size, margin_texels):
+    """For a mesh without UVs: per-loop UVs ``(L, 2)`` of a one-chart-per-polygon atlas at one
+    texel density (``solver.mesh.polygon_atlas_uvs``, world-space sizes); the mesh is not changed
+    (:func:`apply_unwrap` writes the layer once the bake has succeeded)."""
     solver = _solver()
-    bm = bmesh.new()
-    bm.from_mesh(obj.data)
-    bmesh.ops.triangulate(bm, faces=bm.faces[:])
-    bm.verts.index_update()
-    V = np.array([v.co[:] for v in bm.verts], dtype=np.float64)
-    F = np.array([[v.index for v in f.verts] for f in bm.faces], dtype=np.int64)
-    try:
-        uvs = solver.mesh.atlas_uvs(V, F)
-    except solver.SolverError:
-        bm.free()
-        raise
-    M = np.array(obj.matrix_world, dtype=np.float64)
-    return bm, V @ M[:3, :3].T + M[:3, 3], F, uvs
-
-
-def apply_unwrap(obj, bm, uvs):
-    """Write the triangulated mesh and its atlas (loop order = face order x 3)."""
     mesh = obj.data
-    bm.to_mesh(mesh)
-    bm.free()
-    mesh.update()
-    _set_uvs(mesh, uvs.reshape(-1, 2))
+    V = np.empty(len(mesh.vertices) * 3, dtype=np.float64)
+    mesh.vertices.foreach_get("co", V)
+    M = np.array(obj.matrix_world, dtype=np.float64)
+    V = V.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]
+    polys = [tuple(p.vertices) for p in mesh.polygons]
+    charts = solver.mesh.polygon_atlas_uvs(V, polys, margin_texels=margin_texels, size=size)
+    loop_uvs = np.empty((len(mesh.loops), 2), dtype=np.float64)
+    for p, uv in zip(mesh.polygons, charts, strict=True):
+        loop_uvs[p.loop_start:p.loop_start + p.loop_total] = uv
+    return loop_uvs
+
+
+def apply_unwrap(obj, loop_uvs):
+    _set_uvs(obj.data, loop_uvs)
 
 
 class EPIPOLE_OT_bake_texture(bpy.types.Operator):
@@ -391,14 +504,11 @@ class EPIPOLE_OT_bake_texture(bpy.types.Operator):
         unwrap = None
         if obj.data.uv_layers.active is None:
             try:
-                unwrap = atlas_unwrap_plan(obj)
+                unwrap = polygon_atlas_plan(obj, self.size, self.padding + 2)
             except solver.SolverError as exc:
                 self.report({"ERROR"}, f"mesh {obj.name!r} could not be unwrapped: {exc}")
                 return {"CANCELLED"}
-            V, tri, uvs = unwrap[1:]
-            poly = np.arange(len(tri))
-        else:
-            V, tri, uvs, poly = mesh_arrays(obj)
+        V, tri, uvs, poly = mesh_arrays(obj, unwrap)
         wm = context.window_manager
         wm.progress_begin(0, 1000)
         try:
@@ -406,16 +516,14 @@ class EPIPOLE_OT_bake_texture(bpy.types.Operator):
                 V, tri, uvs, [(c, p) for _, c, p in photos], (self.size, self.size), mode=self.mode,
                 padding=self.padding, progress=lambda f, _m="": wm.progress_update(int(1000 * f)))
         except solver.SolverError as exc:
-            if unwrap is not None:
-                unwrap[0].free()
             self.report({"ERROR"}, f"mesh {obj.name!r}: {exc}")
             return {"CANCELLED"}
         finally:
             wm.progress_end()
         if unwrap is not None:
-            apply_unwrap(obj, unwrap[0], unwrap[3])
+            apply_unwrap(obj, unwrap)
             obj["epipole_unwrapped"] = True
-            self.report({"WARNING"}, f"mesh {obj.name!r} had no UVs: triangulated and unwrapped automatically")
+            self.report({"WARNING"}, f"mesh {obj.name!r} had no UVs: unwrapped automatically (one chart per face)")
         image, where = write_image(f"{obj.name} baked", texture, context)
         mat = image_material(f"{obj.name} baked", image)
         obj.data.materials.clear()
@@ -433,6 +541,6 @@ class EPIPOLE_OT_bake_texture(bpy.types.Operator):
 
 # --------------------------------------------------------------------------- register
 
-classes = (EPIPOLE_OT_delaunay_mesh, EPIPOLE_OT_planar_face, EPIPOLE_OT_bake_texture)
+classes = (EPIPOLE_OT_delaunay_mesh, EPIPOLE_OT_planar_face, EPIPOLE_OT_place_on_plane, EPIPOLE_OT_bake_texture)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -545,3 +545,78 @@ def atlas_uvs(vertices, faces, *, margin=0.05):
     out = np.empty_like(local)
     np.put_along_axis(out, roll[:, :, None], local, axis=1)
     return out
+
+
+def _shelf_pack(sizes, scale, gap):
+    """Origins ``(C, 2)`` of boxes ``sizes * scale`` packed in rows ("shelves", tallest first) into
+    the unit square with ``gap`` around each, or None if they do not fit."""
+    order = np.argsort(-sizes[:, 1], kind="stable")
+    origins = np.empty_like(sizes)
+    x = y = shelf = 0.0
+    for i in order:
+        w, h = sizes[i] * scale + 2 * gap
+        if x + w > 1.0:  # next shelf
+            x, y, shelf = 0.0, y + shelf, 0.0
+        if w > 1.0 or y + h > 1.0:
+            return None
+        origins[i] = (x + gap, 1.0 - y - h + gap)  # shelves from the top, v up
+        x += w
+        shelf = max(shelf, h)
+    return origins
+
+
+def polygon_atlas_uvs(vertices, polygons, *, margin_texels=4, size=1024):
+    """A UV atlas with one chart per polygon, at one texel density for the whole mesh.
+
+    ``vertices (V, 3)``, ``polygons`` a list of vertex-index sequences (3 or more each, planar or
+    nearly: each is laid flat on its least-squares plane, :func:`fit_plane`, so a planar polygon
+    keeps its true shape). Charts are turned so that their longest edge runs along u, scaled by one
+    common factor (texels per metre equal everywhere, unlike :func:`atlas_uvs`), and packed in
+    shelves into the unit square, leaving ``margin_texels`` texels of a ``size``-texel texture
+    around each chart for the bake's seam padding; the largest common scale that fits is found by
+    bisection. Returns a list of ``(k_i, 2)`` arrays, one per polygon, corners in input order,
+    counter-clockwise in UV when the polygon is counter-clockwise around its normal.
+
+    A per-face atlas with a shelf packer is a standard simple choice (no chart merging across
+    polygons, so every polygon edge is a seam; Blender's Smart UV Project merges charts).
+    """
+    func = "polygon_atlas_uvs"
+    X = as_points(vertices, 3, "vertices", func=func)
+    polys = [np.asarray(p, dtype=np.int64).ravel() for p in polygons]
+    if not polys:
+        raise InvalidInput(f"{func}: no polygons")
+    for k, p in enumerate(polys):
+        if len(p) < 3 or p.min() < 0 or p.max() >= len(X):
+            raise InvalidInput(f"{func}: polygon {k} needs 3 or more valid vertex indices, got {p.tolist()}")
+    flats, sizes = [], []
+    for k, p in enumerate(polys):
+        P = X[p]
+        # Newell's normal keeps the polygon's winding (fit_plane's SVD normal has an arbitrary sign)
+        nrm = np.sum(np.cross(P, np.roll(P, -1, axis=0)), axis=0)
+        if np.linalg.norm(nrm) == 0:
+            raise DegenerateInput(f"{func}: polygon {k} has no area; remove degenerate faces first")
+        nrm /= np.linalg.norm(nrm)
+        edges = np.roll(P, -1, axis=0) - P
+        u = edges[np.argmax(np.linalg.norm(edges, axis=1))]
+        u = u - (u @ nrm) * nrm
+        u /= np.linalg.norm(u)
+        v = np.cross(nrm, u)
+        flat = np.stack([(P - P[0]) @ u, (P - P[0]) @ v], axis=1)
+        flat -= flat.min(axis=0)
+        flats.append(flat)
+        sizes.append(flat.max(axis=0))
+    sizes = np.maximum(np.array(sizes), 1e-12 * max(np.array(sizes).max(), 1e-300))
+    gap = margin_texels / float(size)
+    lo, hi = 0.0, 1.0 / sizes.max()  # hi: the largest chart alone fills the width
+    origins = None
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        packed = _shelf_pack(sizes, mid, gap)
+        if packed is None:
+            hi = mid
+        else:
+            lo, origins = mid, packed
+    if origins is None:
+        raise DegenerateInput(f"{func}: {len(polys)} charts do not fit a {size}-texel texture with "
+                              f"{margin_texels}-texel margins; bake a larger texture or lower the margin")
+    return [flat * lo + origins[k] for k, flat in enumerate(flats)]

@@ -5,7 +5,7 @@ import os
 
 import numpy as np
 import pytest
-from epipole_helpers import census
+from epipole_helpers import addon_module, census
 from solve_helpers import PHOTOS, build_scene
 
 # The wall of the bake test, in true world coordinates: X = C0 + a EU + b EV, (a, b) in [0, 1].
@@ -178,9 +178,34 @@ def test_bake_unwraps_a_mesh_without_uvs(solved, tmp_path):
     s, R, t = _wall_scene(bpy, cameras, X, tmp_path)
     obj = _wall_object(bpy, s, R, t, uvs=False)
     assert obj.data.uv_layers.active is None
-    assert bpy.ops.epipole.bake_texture(size=64) == {"FINISHED"}
+    size = 128
+    assert bpy.ops.epipole.bake_texture(size=size) == {"FINISHED"}
     assert obj.data.uv_layers.active is not None and obj["epipole_unwrapped"]
-    assert len(obj.data.polygons) == 2  # triangulated for the atlas
+    assert len(obj.data.polygons) == 1  # the quad stays one face, one chart
+    uv = np.empty(8)
+    obj.data.uv_layers.active.data.foreach_get("uv", uv)
+    uv = uv.reshape(4, 2)  # corners C0, C0 + EU, C0 + EU + EV, C0 + EV
+    # the chart is the wall's true shape (3.0 x 1.8 m): an affine map (a, b) -> uv with equal scales
+    A = np.column_stack([uv[1] - uv[0], uv[3] - uv[0]])
+    assert np.allclose(uv[2], uv[0] + A @ [1, 1], atol=1e-6)
+    assert np.isclose(np.linalg.norm(A[:, 0]) / np.linalg.norm(A[:, 1]), 3.0 / 1.8, rtol=1e-5)
+    image = obj.data.materials[0].node_tree.nodes["Image Texture"].image
+    got = np.empty(size * size * 4, dtype=np.float32)
+    image.pixels.foreach_get(got)
+    got = got.reshape(size, size, 4)[:, :, :3]  # bottom row first: row r is v = (r + 0.5) / size
+    cu, cv = np.meshgrid((np.arange(size) + 0.5) / size, (np.arange(size) + 0.5) / size)
+    ab = np.linalg.solve(A, np.stack([cu.ravel() - uv[0, 0], cv.ravel() - uv[0, 1]]))
+    inner = np.all((ab > 0.02) & (ab < 0.98), axis=0)
+    P = C0 + ab[0][:, None] * EU + ab[1][:, None] * EV
+    seen = np.zeros(len(P), dtype=bool)
+    for cam in cameras:
+        px = cam.project(P)
+        seen |= (px[:, 0] > 6) & (px[:, 0] < cam.width - 6) & (px[:, 1] > 6) & (px[:, 1] < cam.height - 6)
+    inner &= seen
+    assert inner.sum() > 0.3 * size * size
+    truth = wall_texture(ab[0], ab[1])
+    mse = np.mean((got.reshape(-1, 3)[inner] - truth[inner]) ** 2)
+    assert 10 * np.log10(1.0 / mse) >= PSNR_MIN_DB
 
 
 def test_missing_photo_file_is_reported_and_scene_unchanged(solved, tmp_path):
@@ -272,3 +297,45 @@ def test_planar_face_texture_is_the_rectified_wall(solved, tmp_path):
     b = (Pt - C0) @ EV / (EV @ EV)
     mse = np.mean((got.reshape(-1, 3) - wall_texture(a, b)) ** 2)
     assert 10 * np.log10(1.0 / mse) >= PSNR_MIN_DB
+
+
+def test_delaunay_mesh_refuses_crossing_artist_edges(solved):
+    bpy, cameras, X, names, marks = solved
+    # two diagonals of a convex quadrilateral of marks in photo a.png cross each other
+    xy = {pt: np.array(v) for (ph, pt), v in marks.items() if ph == "a.png"}
+    order = sorted(xy, key=lambda n: xy[n][0])
+    left, right = order[:2], order[-2:]
+    a, b = sorted(left, key=lambda n: xy[n][1])
+    c, d = sorted(right, key=lambda n: xy[n][1])
+    before = census(bpy)
+    with pytest.raises(RuntimeError, match=r"Error: photo 'a.png': the edges .* cross in the photo"):
+        bpy.ops.epipole.delaunay_mesh(photo="a.png", edges=f"{a}-{d}, {b}-{c}")
+    assert census(bpy) == before
+
+
+def test_place_on_plane_puts_a_new_point_on_the_wall(solved, tmp_path):
+    bpy, cameras, X, *_ = solved
+    ep = bpy.context.scene.epipole
+    bridge = addon_module("bridge")
+    solved_pts = np.array([ep.points[f"p{j:02d}"].xyz[:] for j in range(len(X))])
+    s, R, t = _umeyama(X, solved_pts)
+    for k, (a, b) in enumerate([(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)]):
+        p = ep.points.add()
+        p.name, p.solved, p.xyz = f"w{k}", True, tuple(s * R @ (C0 + a * EU + b * EV) + t)
+    true_q = C0 + 0.37 * EU + 0.61 * EV
+    for (name, *_), cam in zip(PHOTOS[:2], cameras[:2], strict=True):  # marked in two photos only
+        bridge.set_mark(ep.photos[name], "q", *map(float, cam.project(true_q[None])[0]))
+    bridge.sync_points(bpy.context.scene)
+    assert not ep.points["q"].solved
+    before = census(bpy)
+    with pytest.raises(RuntimeError, match="Error: the plane needs 3 or more solved points"):
+        bpy.ops.epipole.place_on_plane(point="q", plane="w0, w1")
+    with pytest.raises(RuntimeError, match="Error: point 'nope' is not in the project"):
+        bpy.ops.epipole.place_on_plane(point="nope", plane="w0, w1, w2, w3")
+    assert census(bpy) == before
+    assert bpy.ops.epipole.place_on_plane(point="q", plane="w0, w1, w2, w3") == {"FINISHED"}
+    q = ep.points["q"]
+    assert q.solved and q.empty is not None
+    expected = s * R @ true_q + t
+    assert np.linalg.norm(np.array(q.xyz) - expected) < 1e-4 * s
+    assert np.allclose(q.empty.location[:], q.xyz[:], atol=1e-6)

@@ -275,3 +275,36 @@ def test_constrained_edges_random(seed):
     assert set(chosen) <= _edges(new)
     assert len(new) == len(faces)
     assert np.isclose(np.abs(signed_area_2d(xy, new)).sum() / 2, ConvexHull(xy).volume, rtol=1e-9)
+
+
+def test_polygon_atlas_keeps_shapes_at_one_density_without_overlap():
+    from solver.mesh import polygon_atlas_uvs
+
+    # a unit cube (6 quads, counter-clockwise seen from outside) and a 3 x 1 slab face
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1],
+                  [2, 0, 0], [5, 0, 0], [5, 0, 1], [2, 0, 1]], dtype=float)
+    quads = [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7], [8, 9, 10, 11]]
+    size, margin = 256, 4
+    uvs = polygon_atlas_uvs(V, quads, margin_texels=margin, size=size)
+    # one density: every UV edge is the 3D edge times one scale
+    scale = [np.linalg.norm(np.diff(np.vstack([uv, uv[:1]]), axis=0), axis=1)
+             / np.linalg.norm(np.diff(np.vstack([V[q], V[q[:1]]]), axis=0), axis=1) for q, uv in zip(quads, uvs)]
+    scale = np.concatenate(scale)
+    assert np.allclose(scale, scale[0], rtol=1e-9)
+    # counter-clockwise in UV (the input winding), inside the square, margins kept between charts
+    boxes = []
+    for uv in uvs:
+        area = 0.5 * np.sum(uv[:, 0] * np.roll(uv[:, 1], -1) - np.roll(uv[:, 0], -1) * uv[:, 1])
+        assert area > 0
+        assert uv.min() >= margin / size - 1e-12 and uv.max() <= 1 - margin / size + 1e-12
+        boxes.append((uv.min(axis=0), uv.max(axis=0)))
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            (a0, a1), (b0, b1) = boxes[i], boxes[j]
+            gap = np.maximum(b0 - a1, a0 - b1).max()  # > 0: separated along some axis
+            assert gap >= 2 * margin / size - 1e-9
+    # the packing uses the square well: the charts cover a good part of it
+    total = sum(np.prod(b1 - b0) for b0, b1 in boxes)
+    assert total > 0.35
+    with pytest.raises(InvalidInput, match="polygon 0 needs 3"):
+        polygon_atlas_uvs(V, [[0, 1]])
