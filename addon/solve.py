@@ -6,9 +6,9 @@ shift, distortion on the clips' tracking cameras, residuals, warnings), as one u
 
 * ``execute()`` (Python, scripts, background mode) solves in the calling thread with the
   window manager's progress bar (a no-op headless).
-* ``invoke()`` in the UI is modal: the project document is built on the main thread, the
-  solver (pure NumPy/SciPy, it never touches Blender data) runs in a worker thread, and a
-  timer updates the progress bar and the status text; Esc or right-click cancels (the
+* ``invoke()`` in the UI is modal (``addon/jobs.py``): the project document is built on the main
+  thread, the solver (pure NumPy/SciPy, it never touches Blender data) runs in a worker thread,
+  and a timer updates the progress bar and the status text; Esc or right-click cancels (the
   solver polls ``cancel()`` between stages and in bundle adjustment). The result is applied
   on the main thread when the worker ends. ``'INVOKE_DEFAULT'`` cannot run modal in
   background mode, so ``invoke`` falls back to ``execute`` there.
@@ -24,12 +24,11 @@ with a vertex per solved point, a vertex group per point (its name) and a string
 ``point_name`` (the point's name per vertex).
 """
 
-import threading
-
 import bpy
 from bpy.props import StringProperty
 
 from .errors import EpipoleError
+from .jobs import ModalJobOperator, WorkerJob
 from .properties import MARK_FRAME
 
 POINT_CLOUD_NAME = "Epipole Point Cloud"
@@ -137,12 +136,13 @@ def _precheck(context):
             raise EpipoleError(f"photo {photo.name!r} has no clip (its marks are lost); import it again")
 
 
-class EPIPOLE_OT_solve(bpy.types.Operator):
+class EPIPOLE_OT_solve(ModalJobOperator, bpy.types.Operator):
     """Solve the cameras and points from the marks (Esc cancels)"""
 
     bl_idname = "epipole.solve"
     bl_label = "Solve Cameras"
     bl_options = {"REGISTER", "UNDO"}
+    job_verb = "solving"
 
     def execute(self, context):
         from . import bridge
@@ -180,37 +180,13 @@ class EPIPOLE_OT_solve(bpy.types.Operator):
         except EpipoleError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        self._job = SolveJob(project)
-        wm = context.window_manager
-        wm.progress_begin(0, 1000)
-        self._timer = wm.event_timer_add(0.1, window=context.window)
-        wm.modal_handler_add(self)
-        self._job.start()
-        return {"RUNNING_MODAL"}
+        return self.run_modal(context, SolveJob(project))
 
-    def _end(self, context):
-        wm = context.window_manager
-        wm.event_timer_remove(self._timer)
-        wm.progress_end()
-        context.workspace.status_text_set(None)
-
-    def modal(self, context, event):
-        job = self._job
-        if event.type in {"ESC", "RIGHTMOUSE"} and event.value == "PRESS":
-            job.cancel()
-        if event.type != "TIMER":
-            return {"RUNNING_MODAL"}
-        if job.running:
-            context.window_manager.progress_update(int(1000 * job.fraction))
-            verb = "cancelling" if job.cancelled else "solving"
-            context.workspace.status_text_set(f"Epipole: {verb}: {job.message} ({100 * job.fraction:.0f} %)"
-                                              "  Esc: cancel")
-            return {"RUNNING_MODAL"}
-        self._end(context)
+    def job_finished(self, context, job):
         return job.finish(self, context)
 
 
-class SolveJob:
+class SolveJob(WorkerJob):
     """``solver.reconstruct`` of a project document in a worker thread (the modal path of
     ``epipole.solve``; usable headless, which is how it is tested).
 
@@ -220,54 +196,18 @@ class SolveJob:
     """
 
     def __init__(self, project):
+        def work(progress, cancel):
+            from ..solver.reconstruct import reconstruct
+
+            return reconstruct(project, progress=progress, cancel=cancel).to_json()
+
+        super().__init__(work, name="epipole-solve")
         self.project = project
-        self.fraction, self.message = 0.0, "starting"
-        self.result, self.error = None, None
-        self._cancel = False
-        self._thread = threading.Thread(target=self._work, name="epipole-solve", daemon=True)
-
-    def _work(self):
-        from ..solver.reconstruct import reconstruct
-
-        def progress(fraction, message=""):
-            self.fraction, self.message = float(fraction), str(message)
-
-        try:
-            self.result = reconstruct(self.project, progress=progress, cancel=lambda: self._cancel).to_json()
-        except Exception as exc:  # noqa: BLE001 -- handed to the main thread and reported there
-            self.error = exc
-
-    def start(self):
-        self._thread.start()
-
-    def cancel(self):
-        self._cancel = True
-
-    @property
-    def cancelled(self):
-        return self._cancel
-
-    @property
-    def running(self):
-        return self._thread.is_alive()
-
-    def wait(self, timeout=None):
-        self._thread.join(timeout)
 
     def finish(self, op, context):
         """Report and apply the outcome (main thread, after the worker ended); returns the
         operator's return set. A cancelled or failed solve leaves the scene unchanged."""
-        solver = _solver()
-        if isinstance(self.error, solver.Cancelled):
-            op.report({"WARNING"}, "solve cancelled; the scene is unchanged")
-            return {"CANCELLED"}
-        if isinstance(self.error, solver.SolverError):
-            op.report({"ERROR"}, str(self.error))
-            return {"CANCELLED"}
-        if self.error is not None:
-            op.report({"ERROR"}, f"the solver failed unexpectedly: {type(self.error).__name__}: {self.error}")
-            return {"CANCELLED"}
-        return _finish(op, context, self.result)
+        return self.failed(op, "solve") or _finish(op, context, self.result)
 
 
 # --------------------------------------------------------------------------- show a mark

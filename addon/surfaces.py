@@ -31,6 +31,7 @@ import numpy as np
 from bpy.props import EnumProperty, IntProperty, StringProperty
 
 from .errors import EpipoleError
+from .jobs import ModalJobOperator, WorkerJob
 
 MAX_TEXTURE = 8192
 
@@ -463,12 +464,87 @@ def apply_unwrap(obj, loop_uvs):
     _set_uvs(obj.data, loop_uvs)
 
 
-class EPIPOLE_OT_bake_texture(bpy.types.Operator):
-    """Bake an image texture for the active mesh from all solved photos"""
+def plan_bake(context, obj, size, padding):
+    """Everything the bake needs, gathered on the main thread: ``dict`` of the mesh arrays (an
+    unwrap when the mesh has no UVs) and the solved photos' cameras and pixels. Raises
+    :class:`EpipoleError`; changes nothing."""
+    from . import bridge
+
+    solver = _solver()
+    if obj is None or obj.type != "MESH" or len(obj.data.polygons) == 0:
+        raise EpipoleError("select a mesh object with faces to bake")
+    photos = []
+    for ph in context.scene.epipole.photos:
+        cam = photo_camera(ph)
+        if cam is None:
+            continue
+        pixels = bridge.read_photo_pixels(ph)
+        if pixels.shape[:2] != (ph.height, ph.width):
+            raise EpipoleError(f"photo {ph.name!r}: its file is {pixels.shape[1]} x {pixels.shape[0]}, "
+                               f"the project expects {ph.width} x {ph.height}")
+        photos.append((cam, pixels))
+    if not photos:
+        raise EpipoleError("no solved photo: solve the cameras first")
+    unwrap = None
+    if obj.data.uv_layers.active is None:
+        try:
+            unwrap = polygon_atlas_plan(obj, size, padding + 2)
+        except solver.SolverError as exc:
+            raise EpipoleError(f"mesh {obj.name!r} could not be unwrapped: {exc}") from exc
+    V, tri, uvs, poly = mesh_arrays(obj, unwrap)
+    return dict(object_name=obj.name, V=V, tri=tri, uvs=uvs, poly=poly, unwrap=unwrap, photos=photos,
+                size=size, padding=padding)
+
+
+def compute_bake(plan, mode, progress=None, cancel=None):
+    """``(texture, coverage, report)`` of ``solver.bake.bake_texture``: NumPy only, safe in a
+    worker thread (raises ``SolverError``, ``Cancelled``)."""
+    solver = _solver()
+    try:
+        return solver.bake.bake_texture(plan["V"], plan["tri"], plan["uvs"], plan["photos"],
+                                        (plan["size"], plan["size"]), mode=mode, padding=plan["padding"],
+                                        progress=progress, cancel=cancel)
+    except solver.Cancelled:
+        raise
+    except solver.SolverError as exc:
+        raise type(exc)(f"mesh {plan['object_name']!r}: {exc}") from exc
+
+
+def apply_bake(op, context, plan, output):
+    """Write the image, the material and (for a mesh that had none) the UVs; report."""
+    obj = bpy.data.objects.get(plan["object_name"])
+    if obj is None or obj.type != "MESH":
+        op.report({"ERROR"}, f"mesh {plan['object_name']!r} was removed during the bake; nothing changed")
+        return {"CANCELLED"}
+    texture, _, report = output
+    size = plan["size"]
+    if plan["unwrap"] is not None:
+        apply_unwrap(obj, plan["unwrap"])
+        obj["epipole_unwrapped"] = True
+        op.report({"WARNING"}, f"mesh {obj.name!r} had no UVs: unwrapped automatically (one chart per face)")
+    image, where = write_image(f"{obj.name} baked", texture, context)
+    mat = image_material(f"{obj.name} baked", image)
+    obj.data.materials.clear()
+    obj.data.materials.append(mat)
+    poly = plan["poly"]
+    unseen = np.unique(poly[np.asarray(report["unseen_faces"], dtype=np.int64).ravel()]) \
+        if len(report["unseen_faces"]) else np.empty(0, np.int64)
+    obj["epipole_unseen_faces"] = len(unseen)
+    if len(unseen):
+        op.report({"WARNING"}, f"{len(unseen)} faces of {obj.name!r} are seen by no photo "
+                  f"(left neutral grey): {unseen[:10].tolist()}")
+    op.report({"INFO"}, f"baked {size} x {size} from {len(plan['photos'])} photos, "
+              f"{report['texels_covered']} texels covered; image {where}")
+    return {"FINISHED"}
+
+
+class EPIPOLE_OT_bake_texture(ModalJobOperator, bpy.types.Operator):
+    """Bake an image texture for the active mesh from all solved photos (Esc cancels)"""
 
     bl_idname = "epipole.bake_texture"
     bl_label = "Bake Texture from Photos"
     bl_options = {"REGISTER", "UNDO"}
+    job_verb = "baking"
 
     size: IntProperty(name="Size", default=1024, min=16, max=MAX_TEXTURE)
     mode: EnumProperty(name="Mode", items=[("blend", "Blend", "Weighted mean over the photos"),
@@ -476,67 +552,44 @@ class EPIPOLE_OT_bake_texture(bpy.types.Operator):
                        default="blend")
     padding: IntProperty(name="Padding", default=4, min=0, max=64)
 
-    def execute(self, context):
-        from . import bridge
-
-        solver = _solver()
-        obj = context.active_object
-        if obj is None or obj.type != "MESH" or len(obj.data.polygons) == 0:
-            self.report({"ERROR"}, "select a mesh object with faces to bake")
-            return {"CANCELLED"}
-        ep = context.scene.epipole
+    def _plan(self, context):
         try:
-            photos = []
-            for ph in ep.photos:
-                cam = photo_camera(ph)
-                if cam is None:
-                    continue
-                pixels = bridge.read_photo_pixels(ph)
-                if pixels.shape[:2] != (ph.height, ph.width):
-                    raise EpipoleError(f"photo {ph.name!r}: its file is {pixels.shape[1]} x {pixels.shape[0]}, "
-                                       f"the project expects {ph.width} x {ph.height}")
-                photos.append((ph, cam, pixels))
-            if not photos:
-                raise EpipoleError("no solved photo: solve the cameras first")
+            return plan_bake(context, context.active_object, self.size, self.padding)
         except EpipoleError as exc:
             self.report({"ERROR"}, str(exc))
+            return None
+
+    def execute(self, context):
+        solver = _solver()
+        plan = self._plan(context)
+        if plan is None:
             return {"CANCELLED"}
-        unwrap = None
-        if obj.data.uv_layers.active is None:
-            try:
-                unwrap = polygon_atlas_plan(obj, self.size, self.padding + 2)
-            except solver.SolverError as exc:
-                self.report({"ERROR"}, f"mesh {obj.name!r} could not be unwrapped: {exc}")
-                return {"CANCELLED"}
-        V, tri, uvs, poly = mesh_arrays(obj, unwrap)
         wm = context.window_manager
         wm.progress_begin(0, 1000)
         try:
-            texture, coverage, report = solver.bake.bake_texture(
-                V, tri, uvs, [(c, p) for _, c, p in photos], (self.size, self.size), mode=self.mode,
-                padding=self.padding, progress=lambda f, _m="": wm.progress_update(int(1000 * f)))
+            output = compute_bake(plan, self.mode, progress=lambda f, _m="": wm.progress_update(int(1000 * f)))
         except solver.SolverError as exc:
-            self.report({"ERROR"}, f"mesh {obj.name!r}: {exc}")
+            self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         finally:
             wm.progress_end()
-        if unwrap is not None:
-            apply_unwrap(obj, unwrap)
-            obj["epipole_unwrapped"] = True
-            self.report({"WARNING"}, f"mesh {obj.name!r} had no UVs: unwrapped automatically (one chart per face)")
-        image, where = write_image(f"{obj.name} baked", texture, context)
-        mat = image_material(f"{obj.name} baked", image)
-        obj.data.materials.clear()
-        obj.data.materials.append(mat)
-        unseen = np.unique(poly[np.asarray(report["unseen_faces"], dtype=np.int64).ravel()]) \
-            if len(report["unseen_faces"]) else np.empty(0, np.int64)
-        obj["epipole_unseen_faces"] = len(unseen)
-        if len(unseen):
-            self.report({"WARNING"}, f"{len(unseen)} faces of {obj.name!r} are seen by no photo "
-                        f"(left neutral grey): {unseen[:10].tolist()}")
-        self.report({"INFO"}, f"baked {self.size} x {self.size} from {len(photos)} photos, "
-                    f"{report['texels_covered']} texels covered; image {where}")
-        return {"FINISHED"}
+        return apply_bake(self, context, plan, output)
+
+    # ---- modal path (UI only): the bake runs in a worker thread, Esc cancels
+
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        plan = self._plan(context)
+        if plan is None:
+            return {"CANCELLED"}
+        self._plan_data = plan
+        mode = self.mode
+        return self.run_modal(context, WorkerJob(lambda progress, cancel: compute_bake(plan, mode, progress, cancel),
+                                                 name="epipole-bake"))
+
+    def job_finished(self, context, job):
+        return job.failed(self, "bake") or apply_bake(self, context, self._plan_data, job.result)
 
 
 # --------------------------------------------------------------------------- register

@@ -339,3 +339,40 @@ def test_place_on_plane_puts_a_new_point_on_the_wall(solved, tmp_path):
     expected = s * R @ true_q + t
     assert np.linalg.norm(np.array(q.xyz) - expected) < 1e-4 * s
     assert np.allclose(q.empty.location[:], q.xyz[:], atol=1e-6)
+
+
+def test_bake_job_of_the_modal_path_runs_in_a_thread_and_cancels(solved, tmp_path):
+    bpy, cameras, X, *_ = solved
+    s, R, t = _wall_scene(bpy, cameras, X, tmp_path)
+    obj = _wall_object(bpy, s, R, t, uvs=False)
+    surfaces, jobs = addon_module("surfaces"), addon_module("jobs")
+    plan = surfaces.plan_bake(bpy.context, obj, 64, 4)
+    before = (census(bpy), len(bpy.data.images), obj.data.uv_layers.active)
+    # cancelled before it starts: the bake stops at its first check, nothing is applied
+    job = jobs.WorkerJob(lambda progress, cancel: surfaces.compute_bake(plan, "blend", progress, cancel))
+    job.cancel()
+    job.start()
+    job.wait(60)
+    op = _Reports()
+    assert job.failed(op, "bake") == {"CANCELLED"}
+    assert op.reports == [("WARNING", "bake cancelled; the scene is unchanged")]
+    assert (census(bpy), len(bpy.data.images), obj.data.uv_layers.active) == before
+    # run to the end in the thread, then applied on the main thread
+    job = jobs.WorkerJob(lambda progress, cancel: surfaces.compute_bake(plan, "blend", progress, cancel))
+    job.start()
+    job.wait(60)
+    assert not job.running and job.error is None and job.fraction == 1.0
+    assert obj.data.uv_layers.active is None  # the worker changed nothing in the scene
+    op = _Reports()
+    assert job.failed(op, "bake") is None
+    assert surfaces.apply_bake(op, bpy.context, plan, job.result) == {"FINISHED"}
+    assert obj.data.uv_layers.active is not None and obj["epipole_unseen_faces"] == 0
+    assert any(kind == "INFO" and "baked 64 x 64 from 5 photos" in msg for kind, msg in op.reports)
+
+
+class _Reports:
+    def __init__(self):
+        self.reports = []
+
+    def report(self, kind, message):
+        self.reports.append((set(kind).pop(), message))

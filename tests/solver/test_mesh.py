@@ -287,8 +287,10 @@ def test_polygon_atlas_keeps_shapes_at_one_density_without_overlap():
     size, margin = 256, 4
     uvs = polygon_atlas_uvs(V, quads, margin_texels=margin, size=size)
     # one density: every UV edge is the 3D edge times one scale
-    scale = [np.linalg.norm(np.diff(np.vstack([uv, uv[:1]]), axis=0), axis=1)
-             / np.linalg.norm(np.diff(np.vstack([V[q], V[q[:1]]]), axis=0), axis=1) for q, uv in zip(quads, uvs)]
+    def perimeter_edges(P):
+        return np.linalg.norm(np.diff(np.vstack([P, P[:1]]), axis=0), axis=1)
+
+    scale = [perimeter_edges(uv) / perimeter_edges(V[q]) for q, uv in zip(quads, uvs, strict=True)]
     scale = np.concatenate(scale)
     assert np.allclose(scale, scale[0], rtol=1e-9)
     # counter-clockwise in UV (the input winding), inside the square, margins kept between charts
