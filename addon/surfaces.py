@@ -9,8 +9,9 @@ scene is touched, so an error, reported naming the photo or point, leaves the sc
   points, and made a mesh in the Epipole collection with UVs projected from that photo
   (``solver.mesh.projected_uvs``) and the photo as its texture.
 * ``epipole.planar_face``: 3+ selected solved points -> least-squares plane, one polygon
-  (``planar_polygon``, 3.3), UVs in the plane frame and a rectified texture from the photo that
-  sees the plane most frontally (``rectify_plane_texture``, eq. 158-165).
+  (``planar_polygon``, 3.3) facing the photos that mark it, UVs in the plane frame and a
+  rectified texture from the photo that marks most of the corners and sees the plane most
+  frontally (``rectify_plane_texture``, eq. 158-165).
 * ``epipole.place_on_plane`` ("extend", 3.3): a point marked in the photos and known to lie on the
   plane of the selected solved points is placed where its rays meet that plane
   (``solver.mesh.place_on_plane``), e.g. a window corner seen in one photo only.
@@ -266,6 +267,15 @@ class EPIPOLE_OT_delaunay_mesh(bpy.types.Operator):
 # --------------------------------------------------------------------------- planar face
 
 
+def _in_view(cam, X):
+    """True if ``X (3,)`` is in front of ``cam`` and projects inside its photo."""
+    depth = (cam.R @ X + cam.t)[2]
+    if depth <= 0:
+        return False
+    x, y = cam.project(X[None])[0]
+    return 0 <= x < cam.width and 0 <= y < cam.height
+
+
 def build_planar_face(context, texture_size=512):
     """``(vertices, polygon, uvs (k, 2), texture (H, W, 3), photo, names)``; no scene change."""
     from . import bridge
@@ -277,10 +287,20 @@ def build_planar_face(context, texture_size=512):
         raise EpipoleError(f"a planar face needs 3 or more solved points, {len(points)} selected")
     names = [p.name for p in points]
     X = np.array([tuple(p.xyz) for p in points], dtype=np.float64)
-    cams = [(ph, photo_camera(ph)) for ph in ep.photos]
-    cams = [(ph, c) for ph, c in cams if c is not None]
+    # Only photos that mark the face's corners see its front side (a photo from behind the wall
+    # would rectify whatever hides it): those marking the most corners, then the most frontal.
+    wanted = set(names)
+    cams = [(ph, photo_camera(ph), sum(1 for m in bridge.photo_marks(ph) if m[0] in wanted)) for ph in ep.photos]
+    cams = [(ph, c, n) for ph, c, n in cams if c is not None]
     if not cams:
         raise EpipoleError("no solved photo: solve the cameras first")
+    most = max(n for _, _, n in cams)
+    if most > 0:
+        cams = [(ph, c) for ph, c, n in cams if n == most]
+    else:  # corners marked nowhere (typed-in points): photos with the face's centre in view
+        cams = [(ph, c) for ph, c, _ in cams if _in_view(c, X.mean(axis=0))]
+        if not cams:
+            raise EpipoleError(f"no solved photo sees the face of points {', '.join(names[:6])}")
     try:
         normal, _, _ = solver.mesh.fit_plane(X)
         centroid = X.mean(axis=0)
@@ -313,6 +333,8 @@ class EPIPOLE_OT_planar_face(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     size: IntProperty(name="Texture size", default=512, min=16, max=MAX_TEXTURE)
+    name: StringProperty(name="Name", description="Name of the face's object and texture "
+                         "(empty: 'Epipole Plane')")
 
     def execute(self, context):
         try:
@@ -320,8 +342,9 @@ class EPIPOLE_OT_planar_face(bpy.types.Operator):
         except EpipoleError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        obj = new_mesh_object(context, "Epipole Plane", vertices, [polygon], [uvs[polygon]])
-        image, where = write_image(f"Epipole Plane {photo.name}", texture, context)
+        name = self.name.strip() or "Epipole Plane"
+        obj = new_mesh_object(context, name, vertices, [polygon], [uvs[polygon]])
+        image, where = write_image(f"{name} {photo.name}", texture, context)
         obj.data.materials.append(image_material(image.name, image))
         self.report({"INFO"}, f"planar face of {len(polygon)} corners, texture from photo {photo.name!r} ({where})")
         return {"FINISHED"}
