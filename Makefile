@@ -10,6 +10,7 @@ SHELL := /bin/bash
 PYTHON ?= python3.11
 VENV := .venv
 PYTEST_ARGS ?=
+DEMO_ARGS ?=
 
 SOLVER_PY := $(VENV)/solver/bin/python
 BPY45_PY := $(VENV)/bpy45/bin/python
@@ -24,11 +25,12 @@ TEST_STAGES := test-solver test-solver-bpy45 test-addon-bpy45 test-addon-bpy50
 
 BENCHES := bench-two-view bench-robust bench-bundle bench-reconstruct bench-mosaic bench-bake bench-register
 
-.PHONY: help test $(TEST_STAGES) venvs demo extension wheels lint clean distclean bench $(BENCHES)
+.PHONY: help test $(TEST_STAGES) venvs demo demo-two-view extension wheels lint clean distclean bench $(BENCHES)
 
 help:
 	@echo "make test        solver tests (NumPy 2.x and 1.26), add-on tests under bpy 4.5 and 5.0"
-	@echo "make demo        run the solver CLI on samples/two_view (writes out/)"
+	@echo "make demo        the whole job on samples/house in Blender (bpy): solve, meshes, bake,"
+	@echo "                 out/demo/demo.blend and a preview render (make demo-two-view: solver CLI only)"
 	@echo "make extension   download the SciPy wheels, build and validate one zip per platform in dist/"
 	@echo "make bench       every benchmark against its peers (OpenCV, pycolmap, SciPy) in .venv/bench"
 	@echo "                 (or one: bench-two-view, -robust, -bundle, -reconstruct, -mosaic, -bake, -register)"
@@ -75,7 +77,11 @@ test-addon-bpy50: $(VENV)/bpy50/.stamp
 	@echo "== add-on tests, bpy 5.0 ($(BPY50_PY))"
 	$(BPY50_PY) -m pytest tests/addon $(PYTEST_ARGS)
 
-demo: $(VENV)/solver/.stamp
+demo: $(VENV)/bpy45/.stamp
+	@mkdir -p out
+	$(BPY45_PY) samples/demo.py --sample samples/house --out out/demo $(DEMO_ARGS)
+
+demo-two-view: $(VENV)/solver/.stamp
 	@mkdir -p out
 	$(SOLVER_PY) -m solver two-view samples/two_view/project.json -o out/two_view_result.json
 	$(SOLVER_PY) samples/two_view/check_result.py out/two_view_result.json
@@ -98,8 +104,8 @@ bench-mosaic: $(VENV)/solver/.stamp
 	@mkdir -p out
 	$(SOLVER_PY) bench/mosaic.py --cache out/mosaic_photos
 
-bench-bake: $(VENV)/solver/.stamp
-	$(SOLVER_PY) bench/bake.py
+bench-bake: $(VENV)/bpy45/.stamp
+	$(BPY45_PY) bench/bake.py
 
 bench-register: $(VENV)/bpy45/.stamp $(VENV)/bpy50/.stamp
 	$(BPY45_PY) bench/register.py

@@ -1,90 +1,201 @@
-"""Texture bake benchmark: a 2048 x 2048 bake from 6 synthetic 12 MP photos (issue 5, section 2).
+"""Texture bake benchmark: 2048 x 2048 from 6 synthetic 12 MP photos, ours against Cycles (issue 5, section 2).
 
 The scene is the test suite's textured cube (``tests/solver/test_bake.py``: analytic smooth
-checker + gradients per face, photos ray-cast through a distorted lens), photographed by 6
-cameras of 4000 x 3000 pixels. Reports the bake time, the peak memory the bake allocates on
-top of the photos (``tracemalloc``: NumPy registers its buffers there), and the PSNR of the
-baked texture against the true texture in the seen texels. The Cycles comparison the issue asks
-for is a Blender-side job (not here).
+checker + gradients per face, per-face atlas UVs), photographed by 6 cameras of 4000 x 3000
+pixels through a distorted lens (k1 = -0.05, k2 = 0.01). The photos are ray-cast here (not
+timed): every pixel centre's ray, undistorted, hits the cube's front faces (the cube is convex:
+a ray enters through exactly one front face) and takes the analytic texture there, so the true
+texture of every texel is known.
 
-    python bench/bake.py                 # 2048^2 from 6 x 12 MP
-    python bench/bake.py --small         # 1024^2 from 6 x 3 MP, for a quick look
+In one process, the same mesh and the same float32 photos go to
 
-Measured (2-core shared machine, nice 19, NumPy 2.4): rendering the photos takes ~8 min (the
-test's simple ray caster, not part of the measurement); the bake 20 s, 360 MiB allocated at
-peak (64 MiB of it the outputs), PSNR 85 dB (the synthetic texture is smooth and noise-free).
+* ours: ``solver.bake.bake_texture`` in mode ``"blend"`` (the add-on's default: per-texel
+  visibility against a depth buffer, view-angle/resolution/border weights, weighted mean) and
+  in mode ``"best"`` (per face the photo with the best score, blending only where it does
+  not see);
+* Cycles (``bench/bake_cycles.py``, read its docstring for exactly what it does and does
+  not): one ``bpy.ops.object.bake(type='EMIT')`` of a projection material per photo, each face
+  given the photo ours chose for it in mode ``"best"`` (the fairest single-pass equivalent;
+  Cycles cannot blend with per-texel visibility weights in one projection). It applies the
+  same lens distortion in shader math nodes, so the photos are identical for both.
+
+Timed (wall clock): ours, the ``bake_texture`` call; Cycles, the ``bpy.ops.object.bake`` call
+(scene sync, image upload, BVH, kernels, margin). Not timed for either: making the photos
+and handing them over (NumPy arrays for ours; for Cycles, creating the Blender images, mesh and
+materials, reported as "setup"), reading Cycles' result back into NumPy ("readback").
+Threads: Cycles ``threads_mode='FIXED', threads=2``; ours is NumPy on one thread (no BLAS
+heavy calls; ``OPENBLAS/OMP/MKL_NUM_THREADS=2`` set anyway) and, in the "2 threads" rows,
+``bake_texture(workers=2)`` (tiles on 2 threads). Cycles is timed as the faster of 2 identical
+bake calls; ours after SciPy's ndimage and the sampler module are imported. Peak memory of ours: the
+``tracemalloc`` peak of separate, traced blend bakes (NumPy registers its buffers there).
+Quality: PSNR against the true texture over texels both cover (inside a seen face, 1 texel
+inset, ours' coverage > 0 and Cycles' colour not the Clip black).
+
+Measured (2-core machine shared with other jobs, load ~2.5-3; ``make bench-bake``, bpy 4.5.4,
+NumPy 1.26): rendering the photos ~60 s (not timed); ours blend 3.9 s with 1 thread (4.5 s with
+2 - the second core was busy), ours best 4.1 s, Cycles 4.2 s (its first call 6.4 s): Cycles/ours
+about 1.0-1.1, far from the issue's 5x. PSNR on the same 1.34 M texels: ours blend 85.3 dB, ours
+best 111.4 dB, Cycles 105.6 dB (probably its float32 shader maths). Peak memory of ours 190 MiB with
+the outputs (270 MiB with 2 threads); Blender reported a 2.9 GiB allocator peak (its RGBA copies
+of the photos) and 0.8 GiB of Cycles device memory. Before the speed work in solver/bake.py and
+solver/raster.py (same machine, 20 minutes earlier, tile 1024): ours blend 7.3 s, best 8.3 s,
+Cycles 3.7 s.
+
+    make bench-bake                                    # .venv/bpy45/bin/python bench/bake.py
+    .venv/bpy45/bin/python bench/bake.py --small       # 512^2 from 6 x 1 MP, quick check
+    .venv/solver/bin/python bench/bake.py --no-cycles  # ours only, without bpy
 """
 
-import argparse
-import sys
-import time
-import tracemalloc
-from pathlib import Path
+import os
 
-import numpy as np
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "2")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import tracemalloc  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "solver"))
+sys.path.insert(0, str(ROOT / "bench"))
 
 from solver.bake import bake_texture  # noqa: E402
 from solver.camera import intrinsic_matrix  # noqa: E402
 from solver.synthetic import camera_looking_at  # noqa: E402
 import test_bake as scene  # noqa: E402
 
+DIST = (-0.05, 0.01)
 
-def render_rows(quads, cam, rows=200):
-    """Ray-cast the photo in bands of rows (bounded memory at 12 MP)."""
+
+def render_convex(quads, cam, rows=250):
+    """Ray-cast a photo of a convex box ``quads`` in bands of rows (bounded memory at 12 MP).
+
+    Each pixel centre's ray (through the lens distortion) is intersected with the planes of
+    the front-facing quads; on a convex body at most one of them contains the hit. Same
+    colours as ``test_bake.render`` (checked by ``--check-render``), ~10x faster.
+    """
     img = np.empty((cam.height, cam.width, 3), dtype=np.float32)
+    C = cam.center
+    front = []
+    for k, (c, eu, ev) in enumerate(quads):
+        c, eu, ev = (np.asarray(x, dtype=np.float64) for x in (c, eu, ev))
+        n = np.cross(eu, ev)
+        if n @ (C - c) > 0:
+            front.append((k, c, eu, ev, n))
+    ii = np.arange(cam.width) + 0.5
     for r0 in range(0, cam.height, rows):
         r1 = min(cam.height, r0 + rows)
-        jj, ii = np.mgrid[r0:r1, 0:cam.width]
-        px = np.stack([ii.ravel() + 0.5, jj.ravel() + 0.5], axis=1)
+        px = np.stack(np.broadcast_arrays(ii[None, :], np.arange(r0, r1)[:, None] + 0.5), axis=-1).reshape(-1, 2)
         xn = cam.normalized_from_pixels(px)
         dirs = np.column_stack([xn, np.ones(len(xn))]) @ cam.R
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-        quad, a, b, _ = scene.cast(quads, np.broadcast_to(cam.center, dirs.shape).copy(), dirs)
         band = np.full((len(px), 3), scene.BACKGROUND)
-        for k in range(len(quads)):
-            m = quad == k
+        for k, c, eu, ev, n in front:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = ((c - C) @ n) / (dirs @ n)
+            P = C + t[:, None] * dirs - c
+            a = P @ eu / (eu @ eu)
+            b = P @ ev / (ev @ ev)
+            m = (t > 0) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1)
             band[m] = scene.quad_texture(k, a[m], b[m])
         img[r0:r1] = band.reshape(r1 - r0, cam.width, 3)
     return img
 
 
+def psnr(x, y):
+    return 10 * np.log10(1.0 / np.mean((np.asarray(x, np.float64) - y) ** 2))
+
+
+def timed_bake(V, F, UV, photos, size, tile, mode, workers, trace=False):
+    if trace:
+        tracemalloc.start()
+    t0 = time.perf_counter()
+    tex, cov, rep = bake_texture(V, F, UV, photos, size, tile=tile, mode=mode, workers=workers)
+    seconds = time.perf_counter() - t0
+    peak = 0
+    if trace:
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    return tex, cov, rep, seconds, peak
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--small", action="store_true", help="1024^2 texture from 2000 x 1500 photos")
-    ap.add_argument("--tile", type=int, default=1024)
+    ap.add_argument("--small", action="store_true", help="512^2 texture from 6 photos of 1200 x 900 (1 MP)")
+    ap.add_argument("--tile", type=int, default=512)
+    ap.add_argument("--no-cycles", action="store_true", help="ours only (no bpy needed)")
+    ap.add_argument("--no-distortion", action="store_true", help="photos through an ideal lens")
+    ap.add_argument("--check-render", action="store_true",
+                    help="compare the fast renderer with test_bake.render on one 320 x 240 photo, then exit")
     args = ap.parse_args()
-    w, h, size = (2000, 1500, 1024) if args.small else (4000, 3000, 2048)
+    dist = () if args.no_distortion else DIST
+    if args.check_render:
+        K = intrinsic_matrix(300.0, 300.0, 160.0, 120.0)
+        cam = camera_looking_at([4.0, -3.0, 3.0], [0, 0, 0], K, dist=dist, width=320, height=240)
+        a, b = render_convex(scene.CUBE, cam), scene.render(scene.CUBE, cam)
+        print(f"fast renderer vs test_bake.render: max |diff| {np.abs(a - b).max():.3g}, "
+              f"{np.count_nonzero(np.abs(a - b).max(axis=2) > 1e-5)} pixels differ")
+        return
+    w, h, size = (1200, 900, 512) if args.small else (4000, 3000, 2048)
     f = 300.0 * w / 320
     K = intrinsic_matrix(f, f, w / 2, h / 2)
     cams = []
     for az in np.radians(np.arange(6) * 60.0 + 10.0):
         el = np.radians(30.0)
         C = 6.0 * np.array([np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)])
-        cams.append(camera_looking_at(C, [0, 0, 0], K, dist=(-0.05, 0.01), width=w, height=h))
+        cams.append(camera_looking_at(C, [0, 0, 0], K, dist=dist, width=w, height=h))
     t0 = time.perf_counter()
-    photos = [(c, render_rows(scene.CUBE, c)) for c in cams]
-    print(f"rendered 6 photos of {w} x {h} in {time.perf_counter() - t0:.1f} s")
+    photos = [(c, render_convex(scene.CUBE, c)) for c in cams]
+    print(f"rendered 6 photos of {w} x {h} (lens {dist or 'ideal'}) in {time.perf_counter() - t0:.1f} s")
     V, F, UV = scene.build_mesh(scene.CUBE)
-    # the atlas of the tests, scaled: cells of size/4 texels
     W = H = size
-    tracemalloc.start()
-    t0 = time.perf_counter()
-    tex, cov, rep = bake_texture(V, F, UV, photos, (W, H), tile=args.tile)
-    seconds = time.perf_counter() - t0
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
     scene.CELL = size // 4  # true_texture's 1-texel inset uses the cell size
     truth, inside, q, _, _ = scene.true_texture(scene.CUBE, W, H)
-    seen = inside & (cov > 0) & (q < 5)
-    psnr = 10 * np.log10(1.0 / np.mean((tex[seen] - truth[seen]) ** 2))
-    out_bytes = tex.nbytes + cov.nbytes
-    print(f"bake {W} x {H} from 6 x {w * h / 1e6:.0f} MP, tile {args.tile}: {seconds:.2f} s, "
-          f"peak allocated {peak / 2**20:.0f} MiB (of which output arrays {out_bytes / 2**20:.0f} MiB), "
-          f"PSNR {psnr:.1f} dB over {seen.sum()} seen texels")
+    inside &= q < 5  # the bottom face is seen by no photo
+
+    # one-time imports the bake does lazily (SciPy's ndimage, the sampler): not bake work
+    import scipy.ndimage  # noqa: F401
+
+    import solver.panorama_render  # noqa: F401
+
+    runs = [("ours blend, 1 thread", "blend", 1), ("ours blend, 2 threads", "blend", 2),
+            ("ours best, 2 threads", "best", 2)]
+    results = [timed_bake(V, F, UV, photos, (W, H), args.tile, mode, workers) for _, mode, workers in runs]
+    peaks = {workers: timed_bake(V, F, UV, photos, (W, H), args.tile, "blend", workers, trace=True)[4]
+             for workers in (1, 2)}
+    rep_best = results[2][2]
+    masks = [inside & (cov > 0) for _, cov, _, _, _ in results]
+    rows = [(name, res[3], res[0]) for (name, _, _), res in zip(runs, results, strict=True)]
+    info = None
+    if not args.no_cycles:
+        from bake_cycles import cycles_projection_bake
+
+        face_photo = np.where(rep_best["best_photo"] >= 0, rep_best["best_photo"], 0)
+        cyc, info = cycles_projection_bake(V, F, UV, photos, (W, H), face_photo, margin=4, threads=2)
+        masks.append(inside & (cyc.max(axis=2) > 0))
+        rows.append(("Cycles projection, best photo per face", info["bake"], cyc))
+    both = np.logical_and.reduce(masks)
+
+    print(f"\nbake {W} x {H} from 6 x {w * h / 1e6:.1f} MP, tile {args.tile}; PSNR against the true texture over "
+          f"{both.sum()} texels covered by all ({both.sum() / inside.sum():.1%} of the seen faces' inner texels)")
+    print(f"{'':40s} {'time s':>7s} {'Cycles/this':>11s} {'PSNR dB':>8s}")
+    for name, sec, tex in rows:
+        ratio = f"{info['bake'] / sec:.2f}" if info is not None else "-"
+        print(f"{name:40s} {sec:7.2f} {ratio:>11s} {psnr(tex[both], truth[both]):8.1f}")
+    out_mib = (W * H * 4 * 4) / 2**20
+    print(f"peak memory of ours (blend, tracemalloc; output arrays {out_mib:.0f} MiB included, photos "
+          f"{sum(p.nbytes for _, p in photos) / 2**20:.0f} MiB not): 1 thread {peaks[1] / 2**20:.0f} MiB, "
+          f"2 threads {peaks[2] / 2**20:.0f} MiB")
+    print(f"ours best: {rep_best['fallback_texels']} texels fell back to blending")
+    if info is not None:
+        print(f"Cycles: {len(info['calls'])} bake calls of {', '.join(f'{t:.2f}' for t in info['calls'])} s "
+              f"(the fastest is in the table); peak memory Blender {info['blender_peak_mib']:.0f} MiB, "
+              f"Cycles device {info['cycles_peak_mib']:.0f} MiB; not timed: setup {info['setup']:.1f} s, "
+              f"readback {info['readback']:.2f} s")
 
 
 if __name__ == "__main__":

@@ -17,15 +17,19 @@ from 0 to 1 over ``border_px`` pixels from the photo's border (hides seams at ph
 Texels with ``cos(theta) < min_cos`` or failing the depth test get weight 0.
 
 Memory: the output is processed in tiles of ``tile x tile`` texels. Per tile the peak is
-about ``tile^2 * 48`` bytes of kept rasterisation records, ``2^19 * ~200`` bytes of
-rasterisation temporaries and ``batch * (C + 3 M + 20) * 8`` bytes of shading temporaries;
-seam padding works on bands of ~4 M texels (~50 MB a temporary). Measured with
-``tracemalloc`` for a 2048 x 2048 bake from 6 photos: 189 MiB above the output arrays with
-``tile=1024``, 133 MiB with ``tile=256``, independent of the texture size; the returned arrays
-themselves take ``W H (4 C + 4)`` bytes (1 GiB for an 8K RGB bake) plus the photos the caller
-holds.
+about ``tile^2 * 48`` bytes of kept rasterisation records, ``2^19 * ~150`` bytes of
+rasterisation temporaries and ``batch * (C + 3 M + 20) * 8`` bytes of shading temporaries,
+once per worker thread (``workers``); seam padding touches only the texels it fills. Measured
+with ``tracemalloc`` for a 2048 x 2048 bake from 6 photos: 174 MiB above the output arrays
+with ``tile=1024``, 126 MiB with ``tile=512`` (201 MiB with 2 workers), 83 MiB with
+``tile=256``, independent of the texture size; the returned arrays themselves take
+``W H (4 C + 4)`` bytes (1 GiB for an 8K RGB bake) plus the photos the caller holds.
+
+Speed (``bench/bake.py``): the texel work is NumPy over batches of texels; a face whose plane
+faces away from a photo is not projected into it at all (weight 0 anyway, see ``facing``).
 """
 
+import threading
 import time
 
 import numpy as np
@@ -83,6 +87,8 @@ def _project(cam, X, near):
     Xc = X @ cam.R.T + cam.t
     z = Xc[:, 2]
     front = z > near
+    if front.all():  # the usual case: skip the masking passes
+        return z, cam.pixels_from_normalized(Xc[:, :2] / z[:, None])
     xn = np.where(front[:, None], Xc[:, :2] / np.where(front, z, 1.0)[:, None], 0.0)
     px = cam.pixels_from_normalized(xn)
     px[~front] = np.nan
@@ -113,12 +119,28 @@ def _depth_buffers(vertices, faces, images, depth_resolution, near):
     return out
 
 
+def _highest_face_per_texel(pix, face, n_pix):
+    """``first_per_pixel(pix, -face)`` (entries sorted by texel, the highest face index per
+    texel) without sorting everything: only texels covered more than once (centres on shared
+    UV edges, a thin set) go through the sort."""
+    counts = np.bincount(pix, minlength=n_pix)
+    single = counts[pix] == 1
+    owner = np.full(n_pix, -1, dtype=np.int64)
+    idx = np.flatnonzero(single)
+    owner[pix[idx]] = idx
+    dup = np.flatnonzero(~single)
+    if dup.size:
+        k = dup[first_per_pixel(pix[dup], -face[dup])]
+        owner[pix[k]] = k
+    return owner[owner >= 0]
+
+
 def _weights(photo, X, normals, texel_area, near, depth_tolerance, min_cos, border_px):
     """Weights ``(n,)`` and pixels ``(n, 2)`` of points ``X (n, 3)`` in one photo (module doc)."""
     cam = photo.camera
     z, px = _project(cam, X, near)
     view = photo.center - X
-    dist = np.linalg.norm(view, axis=1)
+    dist = np.sqrt(np.einsum("ij,ij->i", view, view))
     cos = np.einsum("ij,ij->i", normals, view) / np.maximum(dist, 1e-300)
     with np.errstate(invalid="ignore"):
         border = np.minimum(np.minimum(px[:, 0], photo.width - px[:, 0]), np.minimum(px[:, 1], photo.height - px[:, 1]))
@@ -138,47 +160,46 @@ def _weights(photo, X, normals, texel_area, near, depth_tolerance, min_cos, bord
     return w, px
 
 
-def pad_seams(texture, filled, pixels=4, band=1024):
+def pad_seams(texture, filled, pixels=4):
     """Dilate filled texels into empty ones by ``pixels`` texels, in place (seam padding).
 
-    Each step gives every empty texel with a filled 4-neighbour the mean of those neighbours.
-    Rows are processed in bands with a halo of ``pixels`` rows taken from the unpadded texture,
-    so the result does not depend on ``band``. Returns the new filled mask.
+    ``texture (H, W, C)``, ``filled (H, W)`` bool. Each step gives every empty texel with a
+    filled 4-neighbour the mean of those neighbours (float32, neighbours summed in the order
+    above, below, left, right). Only the texels of each step's frontier are touched, so the
+    cost follows the length of the chart borders, not the texture size. Returns the new filled
+    mask.
     """
-    H = texture.shape[0]
+    H, W = filled.shape
     pixels = int(pixels)
     filled = filled.copy()
     if pixels <= 0 or filled.all() or not filled.any():
         return filled
-    original_filled = filled.copy()
-    halo_tex, halo_mask = texture[0:0].copy(), filled[0:0].copy()  # unpadded rows above the band
-    for r0 in range(0, H, band):
-        r1 = min(H, r0 + band)
-        hi = min(H, r1 + pixels)
-        sub = np.concatenate([halo_tex, texture[r0:hi]]).astype(np.float32)
-        m = np.concatenate([halo_mask, original_filled[r0:hi]])
-        top = len(halo_tex)
-        halo_tex = texture[max(r0, r1 - pixels):r1].copy()
-        halo_mask = original_filled[max(r0, r1 - pixels):r1].copy()
-        for _ in range(pixels):
-            acc = np.zeros_like(sub)
-            cnt = np.zeros(m.shape, dtype=np.float32)
-            mf = m.astype(np.float32)
-            for dst, src in (
-                ((slice(1, None), slice(None)), (slice(None, -1), slice(None))),
-                ((slice(None, -1), slice(None)), (slice(1, None), slice(None))),
-                ((slice(None), slice(1, None)), (slice(None), slice(None, -1))),
-                ((slice(None), slice(None, -1)), (slice(None), slice(1, None))),
-            ):
-                acc[dst] += sub[src] * mf[src][..., None]
-                cnt[dst] += mf[src]
-            new = ~m & (cnt > 0)
-            if not new.any():
-                break
-            sub[new] = acc[new] / cnt[new][:, None]
-            m |= new
-        texture[r0:r1] = sub[top:top + (r1 - r0)]
-        filled[r0:r1] = m[top:top + (r1 - r0)]
+    work = np.ascontiguousarray(texture)  # a view unless the caller passed a strided array
+    flat_tex = work.reshape(H * W, -1)
+    flat_mask = filled.reshape(-1)
+    near = np.empty_like(filled)
+    for _ in range(pixels):
+        # empty texels with a filled 4-neighbour (boolean shifts over the whole mask: cheap)
+        near[:] = False
+        near[1:] |= filled[:-1]
+        near[:-1] |= filled[1:]
+        near[:, 1:] |= filled[:, :-1]
+        near[:, :-1] |= filled[:, 1:]
+        idx = np.flatnonzero(near & ~filled)
+        if idx.size == 0:
+            break
+        row, col = np.divmod(idx, W)
+        acc = np.zeros((idx.size, flat_tex.shape[1]), dtype=np.float32)
+        cnt = np.zeros(idx.size, dtype=np.float32)
+        for step, valid in ((-W, row > 0), (W, row < H - 1), (-1, col > 0), (1, col < W - 1)):
+            nb = np.where(valid, idx + step, idx)
+            ok = valid & flat_mask[nb]
+            acc[ok] += flat_tex[nb[ok]].astype(np.float32)
+            cnt[ok] += 1.0
+        flat_tex[idx] = acc / cnt[:, None]  # values of this step read only the previous mask
+        flat_mask[idx] = True
+    if work is not texture:
+        texture[...] = work
     return filled
 
 
@@ -198,6 +219,7 @@ def bake_texture(
     border_px=4.0,
     neutral=0.5,
     batch=1 << 18,
+    workers=1,
     progress=None,
     cancel=None,
 ):
@@ -219,8 +241,10 @@ def bake_texture(
     Options: ``tile`` (texels per tile side: memory, module docstring), ``padding`` (seam
     padding in texels), ``depth_resolution`` (long side of the per-photo depth buffers),
     ``depth_tolerance`` (relative depth slack of the visibility test), ``min_cos``,
-    ``border_px``, ``neutral`` (colour of unseen texels), ``progress(fraction, message)`` and
-    ``cancel() -> bool`` (raises :class:`Cancelled`).
+    ``border_px``, ``neutral`` (colour of unseen texels), ``workers`` (threads baking tiles
+    concurrently; the result does not depend on it, the tile temporaries are held once per
+    worker), ``progress(fraction, message)`` and ``cancel() -> bool`` (raises
+    :class:`Cancelled`); both callbacks are called on the calling thread only.
     """
     func = "bake_texture"
     t_start = time.perf_counter()
@@ -250,6 +274,9 @@ def bake_texture(
     tile = int(tile)
     if tile < 1:
         raise InvalidInput(f"{func}: tile must be >= 1, got {tile}")
+    workers = int(workers)
+    if workers < 1:
+        raise InvalidInput(f"{func}: workers must be >= 1, got {workers}")
     images, C = _check_photos(photos, func)
     M = len(images)
 
@@ -278,6 +305,13 @@ def bake_texture(
     data = _depth_buffers(V, faces, images, depth_resolution, near)
     check_cancel()
     weight_args = (near, depth_tolerance, min_cos, border_px)
+    # (M, F): faces whose plane faces photo j. On a planar face normal . (C - X) is the same
+    # at every point, so with min_cos > 0 a face behind it has weight 0 at every texel and
+    # its texels need not be projected into that photo at all (a cube: half the work).
+    if min_cos > 0:
+        facing = np.stack([(np.einsum("fd,fkd->fk", normals, p.center - tri3d) > 0).any(axis=1) for p in data])
+    else:
+        facing = np.ones((M, F), dtype=bool)
 
     best = None
     if mode == "best":
@@ -299,9 +333,17 @@ def bake_texture(
     fallback = 0
     from .panorama_render import sample_bilinear
 
-    windows = [(c0, r0, min(W, c0 + tile), min(H, r0 + tile)) for r0 in range(0, H, tile) for c0 in range(0, W, tile)]
-    for k, (c0, r0, c1, r1) in enumerate(windows):
-        check_cancel()
+    stop = threading.Event()
+
+    def bake_tile(window):
+        """Bake one tile in place (tiles write disjoint blocks); returns its statistics."""
+        c0, r0, c1, r1 = window
+        tile_weight = np.zeros(F)
+        tile_texels = np.zeros(F, dtype=np.int64)
+        tile_photo_texels = np.zeros(M, dtype=np.int64)
+        tile_fallback = 0
+        if stop.is_set():  # cancelled: the remaining tiles of the worker threads do nothing
+            return tile_weight, tile_texels, tile_photo_texels, tile_fallback
         tw, th = c1 - c0, r1 - r0
         parts = list(rasterize(tri_uv_live, (c0, r0, c1, r1), budget=DEFAULT_BUDGET >> 2))
         acc = np.zeros((th * tw, C))
@@ -313,20 +355,25 @@ def bake_texture(
             bary = np.concatenate([p[3] for p in parts])
             del parts
             # a texel centre on an edge shared in UV is covered twice: the higher face index wins
-            keep = first_per_pixel(pix, -face)
+            keep = _highest_face_per_texel(pix, face, th * tw)
             face, pix, bary = face[keep], pix[keep], bary[keep]
             hit[pix] = True
-            np.add.at(face_texels, face, 1)
+            tile_texels += np.bincount(face, minlength=F)
             for b0 in range(0, len(face), batch):
                 f = face[b0:b0 + batch]
                 p = pix[b0:b0 + batch]
                 X = np.einsum("nk,nkd->nd", bary[b0:b0 + batch], tri3d[f])  # eq. 149
-                wts = np.empty((len(f), M))
+                wts = np.zeros((len(f), M))
                 pxs = []
                 for j, photo in enumerate(data):
-                    wts[:, j], px = _weights(photo, X, normals[f], texel_area[f], *weight_args)
-                    pxs.append(px)
-                face_weight += np.bincount(f, wts.sum(axis=1), minlength=F)
+                    rows = np.flatnonzero(facing[j, f])  # the others would get weight 0
+                    if rows.size:
+                        wts[rows, j], px = _weights(photo, X[rows], normals[f[rows]], texel_area[f[rows]],
+                                                    *weight_args)
+                    else:
+                        px = np.empty((0, 2))
+                    pxs.append((rows, px))
+                tile_weight += np.bincount(f, wts.sum(axis=1), minlength=F)
                 if best is not None:
                     bf = best[f]
                     rows = np.flatnonzero(bf >= 0)
@@ -335,13 +382,15 @@ def bake_texture(
                     only = np.zeros_like(wts)
                     only[own, bf[own]] = wts[own, bf[own]]
                     wts = np.where(own[:, None], only, wts)
-                    fallback += int(np.count_nonzero(~own & (wts.sum(axis=1) > 0)))
+                    tile_fallback += int(np.count_nonzero(~own & (wts.sum(axis=1) > 0)))
                 for j, photo in enumerate(data):
-                    sel = np.flatnonzero(wts[:, j] > 0)
-                    if sel.size == 0:
+                    rows, px = pxs[j]
+                    local = np.flatnonzero(wts[rows, j] > 0)
+                    if local.size == 0:
                         continue
-                    photo_texels[j] += sel.size
-                    colour = sample_bilinear(photo.image, pxs[j][sel, 0], pxs[j][sel, 1])
+                    sel = rows[local]
+                    tile_photo_texels[j] += sel.size
+                    colour = sample_bilinear(photo.image, px[local, 0], px[local, 1])
                     acc[p[sel]] += wts[sel, j][:, None] * colour
                     wsum[p[sel]] += wts[sel, j]
         seen = wsum > 0
@@ -350,12 +399,38 @@ def bake_texture(
         texture[r0:r1, c0:c1] = block.reshape(th, tw, C)
         coverage[r0:r1, c0:c1] = wsum.reshape(th, tw)
         covered[r0:r1, c0:c1] = hit.reshape(th, tw)
-        report_progress(0.05 + 0.9 * (k + 1) / len(windows), f"tile {k + 1}/{len(windows)}")
+        return tile_weight, tile_texels, tile_photo_texels, tile_fallback
+
+    windows = [(c0, r0, min(W, c0 + tile), min(H, r0 + tile)) for r0 in range(0, H, tile) for c0 in range(0, W, tile)]
+    pool = None
+    if workers > 1 and len(windows) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        # NumPy releases the GIL in its array loops, so tiles overlap well on threads; the
+        # callbacks (progress, cancel) stay on the calling thread (Blender's API is not
+        # thread-safe)
+        pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="bake_texture")
+        results = pool.map(bake_tile, windows)
+    else:
+        results = map(bake_tile, windows)
+    try:
+        for k in range(len(windows)):
+            check_cancel()
+            tile_weight, tile_texels, tile_photo_texels, tile_fallback = next(results)
+            face_weight += tile_weight
+            face_texels += tile_texels
+            photo_texels += tile_photo_texels
+            fallback += tile_fallback
+            report_progress(0.05 + 0.9 * (k + 1) / len(windows), f"tile {k + 1}/{len(windows)}")
+    finally:
+        stop.set()
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
 
     # empty texels (outside every face) get the neutral colour, then the seams are padded
     texture[~covered] = neutral
     check_cancel()
-    pad_seams(texture, covered, padding, band=max(64, (1 << 22) // W))  # ~4 M texels a band
+    pad_seams(texture, covered, padding)
     has_texels = face_texels > 0
     report = {
         "mode": mode,

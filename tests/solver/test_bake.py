@@ -201,6 +201,24 @@ def test_tiles_give_the_same_result(cube_scene):
                      progress=lambda f, m: calls.append(f))
 
 
+def test_worker_threads_give_the_same_result_and_cancel(cube_scene):
+    _, photos = cube_scene
+    V, F, UV = build_mesh(CUBE)
+    size = (GRID[0] * CELL, GRID[1] * CELL)
+    one, cov_one, rep_one = bake_texture(V, F, UV, photos, size, tile=40)
+    calls = []
+    two, cov_two, rep_two = bake_texture(V, F, UV, photos, size, tile=40, workers=2,
+                                         progress=lambda f, m: calls.append(f))
+    assert np.array_equal(one, two) and np.array_equal(cov_one, cov_two)
+    assert rep_one["texels_covered"] == rep_two["texels_covered"]
+    assert calls[-1] == 1.0 and all(b >= a for a, b in zip(calls, calls[1:], strict=False))
+    with pytest.raises(Cancelled):
+        bake_texture(V, F, UV, photos, size, tile=40, workers=2, cancel=lambda: len(calls) > 25,
+                     progress=lambda f, m: calls.append(f))
+    with pytest.raises(InvalidInput, match="workers must be >= 1"):
+        bake_texture(V, F, UV, photos, size, workers=0)
+
+
 def test_occlusion_is_respected():
     """A box between camera 0 and the cube: the cube texels it hides from camera 0 are not
     painted from camera 0 (single-photo bake: they stay unseen); with all photos and the
@@ -249,10 +267,8 @@ def test_pad_seams_fills_a_band_only():
     filled = np.zeros((40, 30), dtype=bool)
     tex[10:20, 10:20] = 1.0
     filled[10:20, 10:20] = True
-    a, b = tex.copy(), tex.copy()
-    fa = pad_seams(a, filled, 3, band=1024)
-    fb = pad_seams(b, filled, 3, band=7)
-    assert np.array_equal(a, b) and np.array_equal(fa, fb)
+    a = tex.copy()
+    fa = pad_seams(a, filled, 3)
     # 4-neighbour dilation by 3 texels: a diamond-rounded square of side 16
     assert fa[7:23, 10:20].all() and fa[10:20, 7:23].all() and not fa[6, 15] and not fa[15, 23]
     assert np.allclose(a[fa], 1.0)

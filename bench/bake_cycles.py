@@ -1,0 +1,232 @@
+"""The Cycles side of ``bench/bake.py``: a projection bake of the same mesh and photos in Blender.
+
+Needs ``bpy`` (``.venv/bpy45``). What Cycles is given and does:
+
+* the mesh (vertices, triangles, per-corner UVs) as one object, one material per photo;
+* each photo as a float RGBA image (rows flipped: Blender stores the bottom row first), linear
+  colour space (no transform), sampled by an Image Texture node with Linear interpolation and
+  Clip extension;
+* the photo's camera as an Empty at the Blender pose of the solver camera
+  (``blender_pose_from_camera``); the material takes Texture Coordinate -> Object (the shading
+  point in that Empty's frame: Blender camera axes x, -y, -z of the solver's), divides by the
+  depth, applies the same Brown-Conrady distortion as ``Camera.pixels_from_normalized`` in
+  math nodes, maps through ``K`` and to the image's UV: ``U = u / w``, ``V = 1 - v / h``;
+* each face gets the material of one photo (``face_photo``: the benchmark passes the per-face
+  choice of ``bake_texture(mode="best")``), and one ``bpy.ops.object.bake(type='EMIT')`` bakes
+  the 2048^2 image on the mesh's UVs (CPU, 1 sample - the texel centre - margin as ours, extend).
+
+What it does not do: no depth-buffer visibility test (a projection paints an occluder's colour on
+whatever is behind it; the benchmark's convex cube has no occlusion within a front-facing face),
+no per-texel view-angle / resolution / border weighting, no blending of several photos, no
+fallback for texels the chosen photo does not see (they get the Clip colour, black).
+"""
+
+import contextlib
+import ctypes
+import os
+import re
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from solver.blender_camera import blender_matrix_world, blender_pose_from_camera
+from solver.distortion import full_coefficients
+
+
+def _reset_scene(threads):
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = 1
+    scene.cycles.use_adaptive_sampling = False
+    scene.cycles.use_denoising = False
+    scene.render.threads_mode = "FIXED"
+    scene.render.threads = threads
+    return scene
+
+
+class _Nodes:
+    """Tiny expression builder over ShaderNodeMath: keeps the projection readable."""
+
+    def __init__(self, tree):
+        self.tree = tree
+
+    def op(self, operation, a, b=None):
+        node = self.tree.nodes.new("ShaderNodeMath")
+        node.operation = operation
+        for k, x in enumerate((a, b)):
+            if x is None:
+                continue
+            if isinstance(x, (int, float)):
+                node.inputs[k].default_value = float(x)
+            else:
+                self.tree.links.new(x, node.inputs[k])
+        return node.outputs[0]
+
+    def add(self, a, b):
+        return self.op("ADD", a, b)
+
+    def mul(self, a, b):
+        return self.op("MULTIPLY", a, b)
+
+    def div(self, a, b):
+        return self.op("DIVIDE", a, b)
+
+
+def _projection_material(name, cam, image, target, empty):
+    """Emission material: colour of ``image`` at the projection of the shading point by ``cam``."""
+    import bpy
+
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    tree = mat.node_tree
+    tree.nodes.clear()
+    n = _Nodes(tree)
+    coord = tree.nodes.new("ShaderNodeTexCoord")
+    coord.object = empty
+    sep = tree.nodes.new("ShaderNodeSeparateXYZ")
+    tree.links.new(coord.outputs["Object"], sep.inputs[0])
+    xb, yb, zb = sep.outputs[0], sep.outputs[1], sep.outputs[2]
+    # solver camera frame (x, y, z) = Blender camera frame (x, -y, -z)
+    x = n.div(xb, n.mul(zb, -1.0))
+    y = n.div(yb, zb)
+    k1, k2, p1, p2, k3 = full_coefficients(cam.dist)
+    if cam.dist:
+        r2 = n.add(n.mul(x, x), n.mul(y, y))
+        radial = n.add(1.0, n.mul(r2, n.add(k1, n.mul(r2, n.add(k2, n.mul(r2, k3))))))
+        xy = n.mul(x, y)
+        xd = n.add(n.add(n.mul(x, radial), n.mul(xy, 2.0 * p1)), n.mul(n.add(r2, n.mul(n.mul(x, x), 2.0)), p2))
+        yd = n.add(n.add(n.mul(y, radial), n.mul(n.add(r2, n.mul(n.mul(y, y), 2.0)), p1)), n.mul(xy, 2.0 * p2))
+    else:
+        xd, yd = x, y
+    K, w, h = cam.K, image.size[0], image.size[1]
+    u = n.add(n.add(n.mul(xd, K[0, 0] / w), n.mul(yd, K[0, 1] / w)), K[0, 2] / w)
+    v = n.add(n.mul(yd, -K[1, 1] / h), 1.0 - K[1, 2] / h)  # V = 1 - (fy yd + cy) / h
+    comb = tree.nodes.new("ShaderNodeCombineXYZ")
+    tree.links.new(u, comb.inputs[0])
+    tree.links.new(v, comb.inputs[1])
+    tex = tree.nodes.new("ShaderNodeTexImage")
+    tex.image = image
+    tex.interpolation = "Linear"
+    tex.extension = "CLIP"
+    tree.links.new(comb.outputs[0], tex.inputs["Vector"])
+    emit = tree.nodes.new("ShaderNodeEmission")
+    emit.inputs["Strength"].default_value = 1.0
+    tree.links.new(tex.outputs["Color"], emit.inputs["Color"])
+    out = tree.nodes.new("ShaderNodeOutputMaterial")
+    tree.links.new(emit.outputs[0], out.inputs["Surface"])
+    # the bake target: an unconnected, active Image Texture node
+    bake_node = tree.nodes.new("ShaderNodeTexImage")
+    bake_node.image = target
+    tree.nodes.active = bake_node
+    bake_node.select = True
+    return mat
+
+
+def _float_image(name, pixels_rgb):
+    """A float RGBA Blender image from an ``(h, w, 3)`` top-row-first array (rows flipped)."""
+    import bpy
+
+    h, w = pixels_rgb.shape[:2]
+    img = bpy.data.images.new(name, w, h, alpha=False, float_buffer=True)
+    img.colorspace_settings.name = "Non-Color"
+    rgba = np.ones((h, w, 4), dtype=np.float32)
+    rgba[..., :3] = pixels_rgb[::-1]
+    img.pixels.foreach_set(rgba.ravel())
+    del rgba
+    return img
+
+
+def cycles_projection_bake(vertices, faces, uvs, photos, size, face_photo, *, margin=4, threads=2, calls=2):
+    """Bake ``size = (W, H)`` with Cycles, face ``f`` projected from photo ``face_photo[f]``.
+
+    ``vertices (V, 3)``, ``faces (F, 3)``, ``uvs (F, 3, 2)``, ``photos`` ``[(Camera, (h, w, 3)
+    float32)]``, ``face_photo (F,)`` photo index per face. Returns ``(texture (H, W, 3) float32
+    top row first, info)`` with ``info`` the timings: ``setup`` (scene, images, materials: the
+    counterpart of handing arrays to ours, not timed as the bake), ``bake`` (the fastest of
+    ``calls`` identical ``bpy.ops.object.bake`` calls, each a full Cycles session: sync, image
+    upload, BVH, kernels, margin; ``calls`` lists them all), ``readback``, and the peak memory
+    Blender reports (``blender_peak_mib``: its allocator; ``cycles_peak_mib``: Cycles' device).
+    """
+    import bpy
+    from mathutils import Matrix
+
+    W, H = size
+    t0 = time.perf_counter()
+    scene = _reset_scene(threads)
+    target = bpy.data.images.new("baked", W, H, alpha=False, float_buffer=True)
+    target.colorspace_settings.name = "Non-Color"
+    mesh = bpy.data.meshes.new("bench_mesh")
+    mesh.from_pydata(np.asarray(vertices).tolist(), [], np.asarray(faces).tolist())
+    mesh.update()
+    uv_layer = mesh.uv_layers.new(name="UVMap")
+    # from_pydata keeps the face order and the corner order, so loop k is corner k % 3 of face k // 3
+    uv_layer.data.foreach_set("uv", np.asarray(uvs, dtype=np.float32).ravel())
+    obj = bpy.data.objects.new("bench_object", mesh)
+    scene.collection.objects.link(obj)
+    for j, (cam, pixels) in enumerate(photos):
+        empty = bpy.data.objects.new(f"camera_{j}", None)
+        loc, rot = blender_pose_from_camera(cam)
+        empty.matrix_world = Matrix(blender_matrix_world(loc, rot).tolist())  # rows
+        scene.collection.objects.link(empty)
+        image = _float_image(f"photo_{j}", pixels)
+        mesh.materials.append(_projection_material(f"project_{j}", cam, image, target, empty))
+    mesh.polygons.foreach_set("material_index", np.asarray(face_photo, dtype=np.int32))
+    mesh.update()
+    bpy.context.view_layer.update()
+    for o in scene.objects:
+        o.select_set(False)
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    bake = scene.render.bake
+    bake.margin = margin
+    bake.margin_type = "EXTEND"
+    bake.use_clear = True
+    bake.target = "IMAGE_TEXTURES"
+    setup = time.perf_counter() - t0
+    seconds, log = [], ""
+    for _ in range(calls):
+        try:
+            with _captured_stdout() as out:
+                t0 = time.perf_counter()
+                bpy.ops.object.bake(type="EMIT", margin=margin, margin_type="EXTEND", use_clear=True)
+                seconds.append(time.perf_counter() - t0)
+        except Exception:
+            sys.stderr.write(out["text"])
+            raise
+        log += out["text"]
+    # Blender's status lines: "Mem:<MB>M (Peak <MB>M)" of Blender's allocator (its copies of the
+    # photos included), "Mem:<MB>M, Peak:<MB>M" of Cycles' device memory (images, BVH, buffers)
+    blender_peak = max((float(m) for m in re.findall(r"\(Peak ([0-9.]+)M\)", log)), default=float("nan"))
+    cycles_peak = max((float(m) for m in re.findall(r"Peak:([0-9.]+)M", log)), default=float("nan"))
+    t0 = time.perf_counter()
+    buf = np.empty(W * H * 4, dtype=np.float32)
+    target.pixels.foreach_get(buf)
+    texture = buf.reshape(H, W, 4)[::-1, :, :3].copy()
+    readback = time.perf_counter() - t0
+    return texture, {"setup": setup, "bake": min(seconds), "calls": seconds, "readback": readback,
+                     "blender_peak_mib": blender_peak, "cycles_peak_mib": cycles_peak}
+
+
+@contextlib.contextmanager
+def _captured_stdout():
+    """Capture the process's stdout (file descriptor 1, where Cycles prints) into ``captured["text"]``."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    captured = {"text": ""}
+    with tempfile.TemporaryFile(mode="w+") as tmp:
+        os.dup2(tmp.fileno(), 1)
+        try:
+            yield captured
+        finally:
+            sys.stdout.flush()
+            ctypes.CDLL(None).fflush(None)  # C stdio buffers (Cycles' printf) go to the file too
+            os.dup2(saved, 1)
+            os.close(saved)
+            tmp.seek(0)
+            captured["text"] = tmp.read()
