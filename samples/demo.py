@@ -36,7 +36,7 @@ import bpy
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
-from solve_photos import enable_epipole  # noqa: E402  (samples/ is not a package)
+from solve_photos import epipole_extension  # noqa: E402  (samples/ is not a package)
 
 HIDDEN_COLLECTION = "Epipole Demo Parts"
 
@@ -223,9 +223,8 @@ def run(args):
     blend = os.path.join(out, "demo.blend")
     preview = os.path.join(out, "preview.png")
     bpy.ops.wm.read_homefile(use_empty=True)
-    module, ours = enable_epipole()
     t0 = time.perf_counter()
-    try:
+    with epipole_extension() as module:
         bridge = importlib.import_module(f"{module}.addon.bridge")
         solver = importlib.import_module(f"{module}.solver")
         context = bpy.context
@@ -293,11 +292,6 @@ def run(args):
         say(f"wrote {preview}")
         say(f"done in {time.perf_counter() - t0:.1f} s")
         return 0
-    finally:
-        if ours:  # a class left registered makes the bpy module hang at exit
-            import addon_utils
-
-            addon_utils.disable(module, default_set=True)
 
 
 if __name__ == "__main__":

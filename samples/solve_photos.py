@@ -16,6 +16,7 @@ the extension ``bl_ext.epipole_batch.epipole``. Exit status 1 with a one-line er
 """
 
 import argparse
+import contextlib
 import importlib
 import json
 import os
@@ -69,13 +70,26 @@ def enable_epipole():
     return name, True
 
 
+@contextlib.contextmanager
+def epipole_extension():
+    """The module name of a ready Epipole extension; one this script enabled is disabled after
+    (a class left registered makes the bpy module hang at exit)."""
+    module, ours = enable_epipole()
+    try:
+        yield module
+    finally:
+        if ours:
+            import addon_utils
+
+            addon_utils.disable(module, default_set=True)
+
+
 def progress(fraction, message=""):
     print(f"solve_photos: {100 * fraction:5.1f} % {message}", flush=True)
 
 
 def run(args):
-    module, ours = enable_epipole()
-    try:
+    with epipole_extension() as module:
         bridge = importlib.import_module(f"{module}.addon.bridge")
         photos = importlib.import_module(f"{module}.addon.photos")
         solver = importlib.import_module(f"{module}.solver")
@@ -104,11 +118,6 @@ def run(args):
         bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.out))
         print(f"solve_photos: wrote {os.path.abspath(args.out)}")
         return 0
-    finally:
-        if ours:  # a class left registered makes the bpy module hang at exit
-            import addon_utils
-
-            addon_utils.disable(module, default_set=True)
 
 
 if __name__ == "__main__":
