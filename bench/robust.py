@@ -8,7 +8,10 @@ Rows (one table):
   ``USAC_MAGSAC`` and with classic ``RANSAC``. Accuracy: RMS transfer error (pixels, in A) of
   the label-1 validation points (manually annotated, exact under the ground-truth H) under
   the estimated H. ``gt-fit`` is what a least-squares fit on the label-0 pairs that the
-  ground truth itself accepts reaches: the floor a robust estimator can hope for.
+  ground truth itself accepts reaches: the floor a robust estimator can hope for. Where it
+  fails (ExtremeZoom: only 3 label-0 pairs are within 3 px of the ground truth) no 3 px
+  model exists and every method's H is arbitrary; the summary also gives the error ratios
+  without such rows.
 * **fundamental**, synthetic two-view scenes (300 pairs, 0.5 px noise, 30 % and 50 % of the
   pairs replaced by random points): ``ransac_fundamental`` against ``cv2.findFundamentalMat``
   (``USAC_MAGSAC`` / ``FM_RANSAC``). Accuracy: RMS distance (pixels, in view 2) of the
@@ -98,7 +101,7 @@ def row(problem, dataset, thr, metric, errs, inliers, times, floor=np.nan):
     print(f"{problem:<12} {dataset:<16} {thr:>4g} {metric:<14} {fmt(e_o, 9)} {fmt(e_m, 9)} {fmt(e_r, 9)} "
           f"{fmt(floor, 7)} {fmt(ratio, 8)} {inl:>13} {times[0] * 1e3:>8.2f} {times[1] * 1e3:>7.2f} "
           f"{times[2] * 1e3:>7.2f} {times[0] / times[1]:>6.2f}", flush=True)
-    return ratio, times[0] / times[1]
+    return ratio, times[0] / times[1], floor
 
 
 # ------------------------------------------------------------------------------------------------
@@ -291,6 +294,12 @@ def main():
               f"worst {np.max(err[fin]) if fin.any() else np.nan:.3f}, "
               f"<= 1.0 on {int((err[fin] <= 1.0).sum())}/{len(err)}; "
               f"time ours/MAGSAC: median {np.median(tim):.2f}, worst {np.max(tim):.2f}")
+        if name == "homography":
+            # rows where a 3 px model exists at all (gt-fit: at least 4 label-0 pairs agree with
+            # the ground truth; ExtremeZoom has 3, so every method returns an arbitrary H there)
+            ok = fin & np.isfinite(r[:, 2])
+            print(f"{'':<12} where a 3 px model exists ({int(ok.sum())} rows): error ours/MAGSAC median "
+                  f"{np.median(err[ok]):.3f}, worst {np.max(err[ok]):.3f}, <= 1.0 on {int((err[ok] <= 1.0).sum())}")
 
 
 if __name__ == "__main__":

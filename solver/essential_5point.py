@@ -17,10 +17,11 @@ method beyond them:
 3. multiplication by ``x`` maps every basis monomial to a basis monomial or to one of the six
    cubic monomials ``x^3, x^2y, x^2z, xy^2, xyz, xz^2`` just reduced: that 10 x 10 action matrix
    has the vectors ``b(x, y, z)`` of the solutions as eigenvectors, from which ``x, y, z`` are
-   read off (``b[6:9] / b[9]``), then polished by two Gauss-Newton steps on the ten cubics.
+   read off (``b[6:9] / b[9]``), then (optionally) polished by two Gauss-Newton steps on the
+   ten cubics.
 
-Everything is vectorised over a stack of samples: the polynomial products are small tensor
-contractions, the elimination one stacked solve and the eigen-decomposition one stacked
+Everything is vectorised over a stack of samples: the polynomial products are small batched
+matrix products, the elimination one stacked solve and the eigen-decomposition one stacked
 ``numpy.linalg.eig``. Complex eigenvalues are dropped (they are not real solutions).
 """
 
@@ -67,22 +68,45 @@ def _constraint_matrix(L):
     row 9: ``det E = 0``.
     """
     B = L.shape[0]
-    # E E^T: entry (i, k) = sum_j E_ij E_kj, quadratic
-    outer = np.einsum("bijp,bkjq->bikpq", L, L).reshape(B, 3, 3, 16)
-    EEt = outer @ _LL  # (B, 3, 3, 10)
+    # the contractions as batched matmuls (several times faster than einsum for these shapes)
+    # E E^T: entry (i, k) = sum_j E_ij E_kj, quadratic: [(i, p), j] @ [j, (k, q)]
+    Lt = np.swapaxes(L, 2, 3).reshape(B, 12, 3)  # rows (i, p), columns j
+    outer = (Lt @ np.swapaxes(Lt, 1, 2)).reshape(B, 3, 4, 3, 4).transpose(0, 1, 3, 2, 4)  # (b, i, k, p, q)
+    EEt = outer.reshape(B, 3, 3, 16) @ _LL  # (B, 3, 3, 10)
     half_trace = 0.5 * (EEt[:, 0, 0] + EEt[:, 1, 1] + EEt[:, 2, 2])
     for i in range(3):
         EEt[:, i, i] -= half_trace
-    cubic = np.einsum("bikr,bklp->bilrp", EEt, L).reshape(B, 3, 3, 40) @ _QL  # (B, 3, 3, 20)
+    # (E E^T - tr / 2) E: entry (i, l) = sum_k EEt_ik E_kl: [(i, r), k] @ [k, (l, p)]
+    prod = (np.swapaxes(EEt, 2, 3).reshape(B, 30, 3) @ L.reshape(B, 3, 12)).reshape(B, 3, 10, 3, 4)
+    cubic = prod.transpose(0, 1, 3, 2, 4).reshape(B, 3, 3, 40) @ _QL  # (B, 3, 3, 20)
     # det E = sum_j (E_0 x E_1)_j E_2j, the cross product as quadratics
-    cross = np.einsum("bip,bjq->bijpq", L[:, 0], L[:, 1]).reshape(B, 3, 3, 16) @ _LL  # (B, 3, 3, 10)
+    cross = (L[:, 0, :, None, :, None] * L[:, 1, None, :, None, :]).reshape(B, 3, 3, 16) @ _LL  # (B, 3, 3, 10)
     cof = np.stack([cross[:, 1, 2] - cross[:, 2, 1], cross[:, 2, 0] - cross[:, 0, 2],
                     cross[:, 0, 1] - cross[:, 1, 0]], axis=1)
-    det = np.einsum("bjr,bjp->brp", cof, L[:, 2]).reshape(B, 40) @ _QL  # (B, 20)
+    det = (np.swapaxes(cof, 1, 2) @ L[:, 2]).reshape(B, 40) @ _QL  # (B, 20): sum_j cof_jr L2_jp
     return np.concatenate([cubic.reshape(B, 9, 20), det[:, None, :]], axis=1)
 
 
-_EXPONENTS = np.array(_ALL, dtype=float)  # (20, 3)
+
+
+def _monomials(xyz):
+    """The 20 monomials ``(K, 20)`` of ``_ALL`` at points ``xyz (K, 3)``, by products (no ``pow``)."""
+    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    one = np.ones_like(x)
+    xx, xy, xz, yy, yz, zz = x * x, x * y, x * z, y * y, y * z, z * z
+    return np.stack([xx * x, xx * y, xx * z, x * yy, xy * z, x * zz, yy * y, yy * z, y * zz, zz * z,
+                     xx, xy, xz, yy, yz, zz, x, y, z, one], axis=1)
+
+
+def _monomial_gradients(xyz):
+    """``(K, 20, 3)``: the derivatives of the monomials of ``_ALL`` by ``x, y, z``."""
+    x, y, z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    o, n = np.ones_like(x), np.zeros_like(x)
+    xx, xy, xz, yy, yz, zz = x * x, x * y, x * z, y * y, y * z, z * z
+    dx = [3 * xx, 2 * xy, 2 * xz, yy, yz, zz, n, n, n, n, 2 * x, y, z, n, n, n, o, n, n, n]
+    dy = [n, xx, n, 2 * xy, xz, n, 3 * yy, 2 * yz, zz, n, n, x, n, 2 * y, z, n, n, o, n, n]
+    dz = [n, n, xx, n, xy, 2 * xz, n, yy, 2 * yz, 3 * zz, n, n, x, n, y, 2 * z, n, n, o, n]
+    return np.stack([np.stack(dx, 1), np.stack(dy, 1), np.stack(dz, 1)], axis=2)
 
 
 def _polish(xyz, M, steps=2):
@@ -92,39 +116,31 @@ def _polish(xyz, M, steps=2):
     bring the solutions to machine precision (from ~1e-9 to ~1e-14 typically). A step that
     does not lower the residual is not taken.
     """
-
-    def monomials(p):
-        return np.prod(p[:, None, :] ** _EXPONENTS[None], axis=2)  # (K, 20)
-
-    res = np.einsum("kij,kj->ki", M, monomials(xyz))
+    res = (M @ _monomials(xyz)[:, :, None])[..., 0]
     for _ in range(steps):
-        # d(x^a y^b z^c)/dx = a x^(a-1) y^b z^c, likewise for y and z
-        grads = []
-        for d in range(3):
-            e = _EXPONENTS.copy()
-            e[:, d] = np.maximum(e[:, d] - 1.0, 0.0)
-            grads.append(_EXPONENTS[None, :, d] * np.prod(xyz[:, None, :] ** e[None], axis=2))
-        J = np.einsum("kij,kjd->kid", M, np.stack(grads, axis=2))  # (K, 10, 3)
-        A = np.einsum("kid,kie->kde", J, J)
-        g = np.einsum("kid,ki->kd", J, res)
+        J = M @ _monomial_gradients(xyz)  # (K, 10, 3)
+        A = np.swapaxes(J, 1, 2) @ J
+        g = (np.swapaxes(J, 1, 2) @ res[:, :, None])[..., 0]
         ok = np.abs(np.linalg.det(A)) > 1e-300
         step = np.zeros_like(xyz)
         if ok.any():
             step[ok] = np.linalg.solve(A[ok], g[ok][..., None])[..., 0]
         new = xyz - step
-        new_res = np.einsum("kij,kj->ki", M, monomials(new))
+        new_res = (M @ _monomials(new)[:, :, None])[..., 0]
         better = (new_res**2).sum(axis=1) < (res**2).sum(axis=1)
         xyz = np.where(better[:, None], new, xyz)
         res = np.where(better[:, None], new_res, res)
     return xyz
 
 
-def essential_5point_batch(y1, y2, imag_tol=1e-6):
+def essential_5point_batch(y1, y2, imag_tol=1e-6, polish=True):
     """All essential matrices of ``B`` 5-pair samples of normalised image coordinates.
 
     ``y1, y2 (B, 5, 2)``: points ``K^-1 [x; 1]`` (dehomogenised) in view 1 and view 2, with
     ``y2^T E y1 = 0``. Returns ``(E (K, 3, 3), owner (K,))``: up to 10 candidates per sample,
-    each of unit Frobenius norm; degenerate samples contribute none.
+    each of unit Frobenius norm; degenerate samples contribute none. ``polish=False`` skips
+    the Gauss-Newton polish (solutions then fit to ~1e-9 instead of ~1e-14, plenty for RANSAC
+    hypotheses, which are refined on their inliers anyway; it is most of the cost).
     """
     B = y1.shape[0]
     h1 = np.concatenate([y1, np.ones((B, 5, 1))], axis=2)
@@ -157,9 +173,11 @@ def essential_5point_batch(y1, y2, imag_tol=1e-6):
     w = v[:, 9]
     good = np.abs(w) > 1e-12 * np.abs(v).max(axis=1)
     which, v, w = which[good], v[good], w[good]
-    xyz = _polish((v[:, 6:9] / w[:, None]).real, M[samples[which]])
+    xyz = (v[:, 6:9] / w[:, None]).real
+    if polish:
+        xyz = _polish(xyz, M[samples[which]])
     coef = np.concatenate([xyz, np.ones((len(xyz), 1))], axis=1)  # (K, 4)
-    E = np.einsum("kp,kpij->kij", coef, basis[samples[which]].reshape(-1, 4, 3, 3))
+    E = (coef[:, None, :] @ basis[samples[which]])[:, 0].reshape(-1, 3, 3)
     E /= np.linalg.norm(E, axis=(1, 2), keepdims=True)
     finite = np.isfinite(E).all(axis=(1, 2))
     return E[finite], samples[which][finite]

@@ -5,12 +5,12 @@ of them in one array, with ``owner`` telling which sample each candidate came fr
 that are degenerate (a singular system, no real root) simply contribute no candidate, so the
 caller never sees NaN. Points are expected already conditioned (Hartley-normalised, entries of
 order 1): the single-sample public functions (:func:`~.homography.fit_homography`,
-:func:`~.fundamental.fundamental_7point`) do that themselves; RANSAC normalises all points once.
+:func:`~.fundamental.fundamental_7point`) do that themselves; RANSAC normalises all points once
+(except for homographies: the closed-form 4-point solver is exact in pixels too).
 
-* :func:`homography_4point_batch`: the DLT of notes 1.8 (eq. 37-41) on exactly 4 pairs, solved
-  with ``h33 = 1`` as one batched 8 x 8 linear solve (about 15x faster than a batched SVD).
-  ``h33 = 0`` would mean that the centroid of the (normalised) source points is sent to
-  infinity, which no photographed plane does; such samples are dropped.
+* :func:`homography_4point_batch`: the homography of exactly 4 pairs (the DLT of notes 1.8,
+  eq. 37-41, has the same solution) in closed form through the projective frames of the two
+  quadruples, with the degeneracy and orientation tests on the same triangle areas.
 * :func:`fundamental_7point_batch`: Hartley & Zisserman 11.1.2, ``det(F1 + a F2) = 0``, with
   the cubic solved in closed form, batched.
 * :func:`sample_orientation_ok`: the cheap degeneracy test of a 4-point homography sample
@@ -52,37 +52,55 @@ def sample_orientation_ok(src, dst, min_sine=1e-3):
     return same & ~thin.any(axis=1)
 
 
-def homography_4point_batch(src, dst):
+def homography_4point_batch(src, dst, oriented=False, min_sine=1e-3):
     """Homographies of ``B`` 4-point samples, ``dst ~ H @ [src; 1]``.
 
-    ``src, dst`` are ``(B, 4, 2)`` conditioned coordinates. Returns ``(H (K, 3, 3), owner (K,))``
-    with at most one ``H`` per sample, scaled so that ``H[2, 2] = 1``. The 8 equations of eq.
-    38-39 with ``h33 = 1`` are solved as one stacked 8 x 8 system; singular samples and
-    numerically meaningless solutions (entries above 1e8 in the normalised frame) are dropped.
+    ``src, dst`` are ``(B, 4, 2)`` coordinates (conditioned or pixels: the method is exact
+    interpolation, invariant to both). Returns ``(H (K, 3, 3), owner (K,))`` with at most one
+    ``H`` per sample, of unit Frobenius norm. Closed form through the projective frames of the
+    two quadruples (Hartley & Zisserman 2.3 / A4.1 "four points map to the canonical basis";
+    the DLT of notes 1.8, eq. 37-41, has the same solution on exactly 4 pairs): with
+    ``q_1 = p_2 x p_3, q_2 = p_3 x p_1, q_3 = p_1 x p_2`` (homogeneous ``p_i``) the map
+    ``src -> dst`` is ``H = sum_i s_i p'_i q_i^T`` with ``s_i = (p'_4 . q'_i) / (p_4 . q_i)``,
+    about 20 elementwise operations per batch instead of an 8 x 8 solve per sample.
+
+    The scalars ``p_4 . q_i`` and ``p_1 . q_1`` are the doubled signed areas of the sample's four
+    triangles, so the sample tests of :func:`sample_orientation_ok` come almost for free: with
+    ``oriented=True`` samples with a (nearly) collinear triple in either image (doubled area at
+    most ``min_sine`` x the squared diagonal of its bounding box) and samples whose triangles do not
+    all keep or all flip orientation between the images give no ``H`` (RANSAC's use). Without,
+    only exactly degenerate samples (a zero area: no unique ``H``) are dropped.
     """
-    B = src.shape[0]
-    xs, ys = src[..., 0], src[..., 1]
-    xd, yd = dst[..., 0], dst[..., 1]
-    zero, one = np.zeros_like(xs), np.ones_like(xs)
-    rows_x = np.stack([xs, ys, one, zero, zero, zero, -xs * xd, -ys * xd], axis=-1)
-    rows_y = np.stack([zero, zero, zero, xs, ys, one, -xs * yd, -ys * yd], axis=-1)
-    A = np.concatenate([rows_x, rows_y], axis=1)  # (B, 8, 8)
-    b = np.concatenate([xd, yd], axis=1)[..., None]  # (B, 8, 1)
-    try:
-        h = np.linalg.solve(A, b)[..., 0]
-    except np.linalg.LinAlgError:
-        # an exactly singular system (repeated or collinear points) fails the whole stack:
-        # solve the others (rare, so the extra determinant pass is only paid then)
-        ok = np.abs(np.linalg.det(A)) > 1e-10 * np.prod(np.linalg.norm(A, axis=2), axis=1)
-        h = np.full((B, 8), np.nan)
-        if ok.any():
-            h[ok] = np.linalg.solve(A[ok], b[ok])[..., 0]
-    H = np.concatenate([h, np.ones((B, 1))], axis=1).reshape(B, 3, 3)
-    # nearly singular systems give huge entries: in normalised coordinates a plausible H has
-    # entries of order 1, so anything beyond 1e8 is numerical garbage
-    finite = np.isfinite(H).all(axis=(1, 2)) & (np.abs(H).max(axis=(1, 2)) < 1e8)
-    owner = np.flatnonzero(finite)
-    return H[finite], owner
+
+    # both images at once, (2, B, ...): half the NumPy calls. q_i as rows of Q (2, B, 3, 3) and
+    # the doubled signed areas of the triangles (2, 3, 4), (3, 1, 4), (1, 2, 4) (= p_4 . q_i)
+    # and (1, 2, 3), written out (np.cross is slow for small stacks)
+    p = np.stack([src, dst])
+    x1, x2, x3, x4 = p[:, :, 0, 0], p[:, :, 1, 0], p[:, :, 2, 0], p[:, :, 3, 0]
+    y1, y2, y3, y4 = p[:, :, 0, 1], p[:, :, 1, 1], p[:, :, 2, 1], p[:, :, 3, 1]
+    Q = np.empty(p.shape[:2] + (3, 3))
+    Q[..., 0, 0], Q[..., 0, 1], Q[..., 0, 2] = y2 - y3, x3 - x2, x2 * y3 - x3 * y2
+    Q[..., 1, 0], Q[..., 1, 1], Q[..., 1, 2] = y3 - y1, x1 - x3, x3 * y1 - x1 * y3
+    Q[..., 2, 0], Q[..., 2, 1], Q[..., 2, 2] = y1 - y2, x2 - x1, x1 * y2 - x2 * y1
+    area = np.empty(p.shape[:2] + (4,))
+    area[..., :3] = Q[..., 0] * x4[..., None] + Q[..., 1] * y4[..., None] + Q[..., 2]
+    area[..., 3] = Q[..., 0, 0] * x1 + Q[..., 0, 1] * y1 + Q[..., 0, 2]
+    if oriented:  # the squared diagonal of the sample's bounding box: the collinearity scale
+        extent = p.max(axis=2) - p.min(axis=2)  # (2, B, 2)
+        scale = (extent * extent).sum(axis=2)
+        ok = ~(np.abs(area) <= min_sine * scale[..., None]).any(axis=(0, 2))
+        sign = np.sign(area[0]) * np.sign(area[1])
+        ok &= (sign == sign[:, :1]).all(axis=1)
+    else:
+        ok = ~(area == 0).any(axis=(0, 2))
+    owner = np.flatnonzero(ok)
+    s = area[1, ok, :3] / area[0, ok, :3]  # s_i = (p'_4 . q'_i) / (p_4 . q_i): (K, 3)
+    Pd = np.ones((len(owner), 3, 3))  # columns p'_1, p'_2, p'_3
+    Pd[:, :2, :] = np.swapaxes(dst[ok, :3], 1, 2)
+    H = Pd @ (s[:, :, None] * Q[0, ok])
+    H /= np.linalg.norm(H, axis=(1, 2), keepdims=True)
+    finite = np.isfinite(H).all(axis=(1, 2))
+    return H[finite], owner[finite]
 
 
 def _det3(M):
@@ -178,16 +196,18 @@ def fundamental_7point_batch(x1, x2):
     f1, f2, ok = null_space_two(A)
     F1, F2 = f1[ok].reshape(-1, 3, 3), f2[ok].reshape(-1, 3, 3)
     samples = np.flatnonzero(ok)
-    swap = np.abs(_det3(F1)) > np.abs(_det3(F2))
-    # chart: F = P + a Q with det(Q) the larger of the two determinants
-    P = np.where(swap[:, None, None], F2, F1)
-    Q = np.where(swap[:, None, None], F1, F2)
-    coeffs = cubic_det_coefficients_batch(P, Q)
+    # det(F1 + a F2) = c3 a^3 + ... + c0 with c3 = det F2, c0 = det F1; the chart F2 + b F1 has
+    # the reversed coefficients, so one interpolation serves both charts
+    coeffs = cubic_det_coefficients_batch(F1, F2)
+    swap = np.abs(coeffs[:, 3]) > np.abs(coeffs[:, 0])  # |det F1| > |det F2|: use F2 + b F1
+    coeffs = np.where(swap[:, None], coeffs[:, ::-1], coeffs)
     good = np.abs(coeffs[:, 0]) > 1e-300
-    P, Q, coeffs, samples = P[good], Q[good], coeffs[good], samples[good]
-    roots, real = real_cubic_roots(coeffs)
+    roots, real = real_cubic_roots(coeffs[good])
     which, k = np.nonzero(real)
-    F = P[which] + roots[which, k][:, None, None] * Q[which]
+    idx = np.flatnonzero(good)[which]
+    P = np.where(swap[idx, None, None], F2[idx], F1[idx])  # F = P + a Q
+    Q = np.where(swap[idx, None, None], F1[idx], F2[idx])
+    F = P + roots[which, k][:, None, None] * Q
     F /= np.linalg.norm(F, axis=(1, 2), keepdims=True)
     finite = np.isfinite(F).all(axis=(1, 2))
-    return F[finite], samples[which][finite]
+    return F[finite], samples[idx][finite]

@@ -1,4 +1,4 @@
-"""Robust estimation: RANSAC with MSAC scoring and local optimisation, batched minimal solvers.
+"""Robust estimation: RANSAC with MAGSAC++ scoring and local optimisation, batched minimal solvers.
 
 Public functions (the contract's): :func:`ransac_homography`, :func:`ransac_fundamental`,
 :func:`ransac_relative_pose`, :func:`ransac_pnp`. The lecture notes fit models to clean data
@@ -9,43 +9,44 @@ problem description (:class:`RobustProblem`):
 * **Sampling**: minimal samples drawn uniformly without replacement from
   ``numpy.random.default_rng(seed)``, so a seed gives the same result every run; many samples
   are drawn and solved at once (stacked linear algebra, :mod:`.minimal`,
-  :mod:`.essential_5point`, :mod:`.pnp`), in batches growing from 16 to at most 1024 samples (fewer for many points).
-  Cheap degeneracy tests refuse samples before solving (collinear or orientation-flipped
-  4-point homography samples).
-* **Scoring**: MSAC (Torr & Zisserman 2000), the truncated quadratic
-  ``sum_i min(r_i^2, threshold^2)``, in the hot loop: it costs one ``minimum`` per residual
-  (MAGSAC++'s marginal likelihood needs incomplete gamma functions of every residual) and uses
-  the contract's threshold as exactly what it says (an inlier is within ``threshold`` of the
-  model). Its weakness, a result decided by a hard cut, is removed by the final fit below.
-* **Preview**: once a model is known, every new hypothesis is first scored on a random
-  subset of 32 points and only those whose support there could match the best so far are
+  :mod:`.essential_5point`, :mod:`.pnp`), in batches of 32, 64, 128, ... samples, at most
+  1024 (fewer for many points): for small problems NumPy's per-call overhead, not the
+  arithmetic, is the cost of a batch. Degenerate 4-point homography samples (collinear or
+  orientation-flipped) give no model (tested inside the closed-form solver).
+* **Preview**: every batch's hypotheses are first scored on a random subset of 32 points and
+  only those whose support there could match the best so far (and the batch's best) are
   scored on all points (:func:`_preview`).
+* **Scoring**: for homographies, fundamental and essential matrices the MAGSAC++ quality
+  (Barath, Noskova, Ivashechkin & Matas 2020; what OpenCV's ``USAC_MAGSAC`` uses), the sum of
+  the loss of :func:`sigma_consensus_loss` (noise scale marginalised up to ``sigma_max =
+  threshold``): smooth, about ``r^2 / 2`` for small residuals, constant from 3.64 x the
+  threshold. MSAC (Torr & Zisserman 2000, the truncated quadratic ``sum min(r^2, t^2)``, one
+  ``fmin`` per residual) screens each batch and MAGSAC++ ranks its three best: on flat
+  landscapes MSAC prefers wrong models (BruggeSquare: one 12 px off on the validation points
+  has a lower MSAC cost than the one 3 px off; MAGSAC++ ranks them the other way). Poses
+  (PnP) are scored by MSAC.
 * **Adaptive stopping**: after every batch the number of samples needed for ``confidence`` is
-  ``log(1 - confidence) / log(1 - w^m)`` with ``w`` the inlier ratio of the best model so far
-  and ``m`` the sample size (Hartley & Zisserman eq. 4.18), bounded by ``min_iterations`` and
-  ``max_iterations`` (samples drawn, degenerate ones included).
-* **Local optimisation** (LO-RANSAC, Chum, Matas & Kittler 2003, in the "LO+" form of Lebeda,
-  Matas & Chum 2012): whenever a batch yields a new best model, a few non-minimal samples of
-  its inliers are fitted by least squares (inner RANSAC; homography and fundamental matrix),
-  then the best candidate is re-fitted on its inliers with a threshold shrinking from 2x to 1x
-  the threshold (iterated least squares; one refit at 2x where the sigma-consensus++ polish
-  follows, which made the other two steps unmeasurable); the best MSAC score wins.
-* **Final fit**: for homographies, fundamental and essential matrices the sigma-consensus++
-  polish of MAGSAC++ (Barath, Noskova, Ivashechkin & Matas 2020; OpenCV's ``USAC_MAGSAC``
-  ends the same way): iteratively re-weighted least squares where each pair's weight is its
-  likelihood marginalised over noise scales up to ``sigma_max = threshold``
-  (:func:`sigma_consensus_weights`; pairs up to 3.64 x the threshold keep a small weight), so
-  no pair flips the result by falling just inside or outside the threshold. On the real
-  homography pairs this is what moved the flat cases (LePoint1: 5.8 -> 4.0 px on the
-  validation points, LePoint2: 2.9 -> 2.0) to OpenCV's level; on the synthetic scenes of
-  ``bench/robust.py`` the error ratio to USAC_MAGSAC went from median 1.01 to 0.93 (F) and
-  from worst 1.27 to 1.10 (E). For poses (PnP): least squares on all
-  inliers, repeated until the inlier set is stable. The least-squares fits are re-weighted so
-  they minimise the geometric error the threshold is about, not the algebraic one: the DLT
-  rows of a pair by the inverse of the covariance of its algebraic residual (the Sampson
-  error), the 8-point rows by the Sampson denominator; the essential matrix and the pose are
-  refined by Gauss-Newton / Levenberg-Marquardt on the Sampson / reprojection error itself.
-  The returned inlier mask is the hard one (within ``threshold``) of the final model.
+  ``log(1 - confidence) / log(1 - w^m)`` with ``w`` the inlier ratio (within ``threshold``)
+  of the best model so far and ``m`` the sample size (Hartley & Zisserman eq. 4.18), bounded
+  by ``min_iterations`` and ``max_iterations`` (samples drawn, degenerate ones included).
+* **Local optimisation** (LO-RANSAC, Chum, Matas & Kittler 2003), run on every hypothesis that
+  beats the best *raw* hypothesis so far (so a raw model slightly worse than an optimised one
+  still gets its chance to optimise into a better basin; the better model found earlier also
+  stops the sampling earlier): for the MAGSAC++ problems
+  (:func:`_magsac_local_optimization`) the inner RANSAC of LO+ (Lebeda, Matas & Chum 2012:
+  least squares on 10 random halves of the pairs within 1.5 x the threshold, batched), then
+  sigma-consensus++ (:func:`_sigma_consensus`): iteratively
+  re-weighted least squares with the MAGSAC++ weights (:func:`sigma_consensus_weights`), a
+  descent on the loss, so no pair flips the result by falling just inside or outside the
+  threshold. That is also the final fit (for essential matrices, whose local optimisation
+  uses a linear refit, two more steps with the exact Sampson refit). For poses (PnP): the
+  LO+ iterated least squares, then least squares on all inliers until the inlier set is
+  stable. The least-squares fits are re-weighted so they minimise the geometric error the
+  threshold is about, not the algebraic one: the DLT rows of a pair by the inverse of the
+  covariance of its algebraic residual (the Sampson error), the 8-point rows by the Sampson
+  denominator; the essential matrix and the pose are refined by Levenberg-Marquardt on the
+  Sampson / reprojection error itself. The returned inlier mask is the hard one (within
+  ``threshold``) of the final model.
 
 Errors: :class:`~.errors.NotEnoughData` below the minimal sample (or when no model has enough
 inliers: at least ``min(N, 2 m)`` by default, so that more than a minimal sample agrees),
@@ -63,20 +64,25 @@ from .errors import Cancelled, CheiralityError, DegenerateInput, InvalidInput, N
 from .essential import cheirality_counts, decompose_essential, normalized_coordinates, refine_essential
 from .essential_5point import essential_5point_batch
 from .linalg import hartley_normalization, homogeneous, normalize_sign_frobenius
-from .minimal import fundamental_7point_batch, homography_4point_batch, sample_orientation_ok
+from .minimal import fundamental_7point_batch, homography_4point_batch
 from .pnp import _check_K, bearing_vectors, p3p_batch, pose_residuals_squared, refine_pose
 from .validation import as_matrix, as_point_pairs, as_points
 
 DEFAULT_MAX_ITERATIONS = 10000
-_FIRST_BATCH = 16
+_FIRST_BATCH = 32
+_BATCH_GROWTH = 2
+_LO_INNER_SKIP = 0.75  # no inner RANSAC when this fraction of the pairs is within 1.5 x the threshold
+_MAGSAC_TOP = 3  # models per batch whose MAGSAC++ quality is computed (the best by MSAC)
 _MAX_BATCH = 1024
 _MAX_RESIDUALS_PER_BATCH = 2_000_000  # (models x points) of one scoring step: ~16 MB of float64
 _LO_INNER = 10  # inner RANSAC samples per local optimisation (Lebeda et al. use 10-20)
 _LO_STEPS = 3  # iterated least squares: threshold from _LO_MULT x to 1 x in this many steps
 # (one step at _LO_MULT x for problems with the sigma-consensus++ final polish, which does the rest)
 _LO_MULT = 2.0
+_LO_INNER_MULT = 1.5  # the inner samples of _magsac_local_optimization: pairs within 1.5 x the threshold
 _FINAL_STEPS = 10
 _PREVIEW = 32  # points of the preview subset (see _preview)
+_CHEIRALITY_SUBSET = 64  # pairs that choose among the four poses of E (ransac_relative_pose)
 
 
 @dataclass
@@ -91,7 +97,9 @@ class RobustProblem:
     point sets at once (the inner samples of the local optimisation); ``sample_ok(samples) ->
     (B,) bool`` optional; ``refit_batch`` also takes float weights ``(K, N)`` in [0, 1] instead
     of masks, and ``weighted_final`` says to polish the final model with them
-    (:func:`_sigma_consensus`). ``what`` names the model and ``unit`` the data in messages.
+    (:func:`_sigma_consensus`); ``refit_fast`` optional, a cheaper ``refit_batch`` for the
+    local optimisation (the final polish then uses ``refit_batch``). ``what`` names the model
+    and ``unit`` the data in messages.
     """
 
     func: str
@@ -108,6 +116,7 @@ class RobustProblem:
     lo_inner: int = _LO_INNER
     refit_batch: Callable | None = None
     weighted_final: bool = False
+    refit_fast: Callable | None = None
 
 
 @dataclass
@@ -137,12 +146,16 @@ def draw_samples(rng, n, m, count):
         keys = rng.random((count, n))
         return np.argsort(keys, axis=1)[:, :m] if m == n else np.argpartition(keys, m - 1, axis=1)[:, :m]
     samples = rng.integers(0, n, size=(count, m))
-    while True:  # redraw samples with a repeated index (rare for n >> m)
-        srt = np.sort(samples, axis=1)
-        dup = (srt[:, 1:] == srt[:, :-1]).any(axis=1)
-        if not dup.any():
-            return samples
-        samples[dup] = rng.integers(0, n, size=(int(dup.sum()), m))
+
+    def repeats(s):
+        srt = np.sort(s, axis=1)
+        return (srt[:, 1:] == srt[:, :-1]).any(axis=1)
+
+    redo = np.flatnonzero(repeats(samples))
+    while redo.size:  # redraw only the samples with a repeated index (and re-test only those)
+        samples[redo] = rng.integers(0, n, size=(redo.size, m))
+        redo = redo[repeats(samples[redo])]
+    return samples
 
 
 def _msac_cost(r2, thr2):
@@ -157,17 +170,22 @@ def _preview(problem, models, best_ratio, thr2, rng):
     binomial mean less 3 standard deviations (less one point), so a model as good as the best
     so far is dropped with probability below about 0.3 %; dropping one only costs iterations,
     never accuracy. Most hypotheses from contaminated samples fail it, which saves most of the
-    residual evaluations when outliers are many.
+    residual evaluations when outliers are many. The batch's own best subset support sets a
+    second cut, 4 standard deviations below it, which also works before any model is known
+    (in the first batches of a problem with many outliers most models are then dropped here).
     """
     subset = rng.choice(problem.n, _PREVIEW, replace=False)
     counts = (problem.residuals(models, subset) < thr2).sum(axis=1)
     mean = best_ratio * _PREVIEW
     cut = mean - 3.0 * np.sqrt(mean * (1.0 - best_ratio)) - 1.0
+    top = float(counts.max())
+    cut = max(cut, top - 4.0 * np.sqrt(top * (1.0 - top / _PREVIEW)) - 1.0)
     return models[counts >= cut]
 
 
 def _local_optimization(problem, model, cost, thr2, rng):
-    """LO+ of Lebeda et al. 2012 around a new best ``model``; returns the best (model, cost)."""
+    """LO+ of Lebeda et al. 2012 around a new best ``model``, scored by MSAC; returns the best
+    (model, cost). (Problems with weighted refits use :func:`_sigma_consensus` instead.)"""
     best_model, best_cost = model, cost
     r2 = problem.residuals(model[None])[0]
     inliers = np.flatnonzero(r2 < thr2)
@@ -205,13 +223,43 @@ def _local_optimization(problem, model, cost, thr2, rng):
     return best_model, best_cost
 
 
+def _magsac_local_optimization(problem, model, r2, score, thr2, rng):
+    """Local optimisation of a new best ``model`` under the MAGSAC++ quality (problems with
+    weighted refits): the inner RANSAC of LO+ (Lebeda et al. 2012: least squares on
+    ``lo_inner`` random halves, at most 7 m points, of the pairs within ``_LO_INNER_MULT`` x the
+    threshold, all in one batched refit) keeps the best-scoring candidate, then
+    :func:`_sigma_consensus` polishes it. The inner samples are what moves a model into a
+    neighbouring, better basin which the descent alone does not leave (Eiffel, seed 1: 69
+    against 79 inliers, 4.4 against 1.7 px); drawing them from within 1.5 x the threshold, not
+    1 x, is what reaches it (a model from a noisy minimal sample leaves true inliers just
+    beyond the threshold). With three quarters of the pairs within 1.5 x the threshold already
+    the inner samples are skipped: the descent alone then ends at the same model (on the
+    homography pairs within 2 %, for a third of the cost). Returns ``(model, r2, score)``."""
+    refit = problem.refit_batch if problem.refit_fast is None else problem.refit_fast
+    inliers = np.flatnonzero(r2 < _LO_INNER_MULT**2 * thr2)
+    if problem.lo_inner and len(inliers) > 2 * problem.refit_min and len(inliers) < _LO_INNER_SKIP * problem.n:
+        size = max(problem.refit_min, min(len(inliers) // 2, 7 * problem.sample_size))
+        picks = np.argsort(rng.random((problem.lo_inner, len(inliers))), axis=1)[:, :size]
+        masks = np.zeros((problem.lo_inner, problem.n), dtype=bool)
+        masks[np.arange(problem.lo_inner)[:, None], inliers[picks]] = True
+        candidates = refit(masks, model)
+        if len(candidates):
+            cand_r2 = problem.residuals(candidates)
+            scores = _sigma_terms(cand_r2, np.sqrt(thr2))[1].sum(axis=1)
+            k = int(np.argmin(scores))
+            if scores[k] < score:
+                model, r2, score = candidates[k], cand_r2[k], float(scores[k])
+    new, new_r2, new_score = _sigma_consensus(problem, model, thr2, r2, refit=refit)
+    return (new, new_r2, new_score) if new_score <= score else (model, r2, score)
+
+
 def _final_fit(problem, model, thr2):
     """The final model and its hard inlier mask: the sigma-consensus++ polish of
     :func:`_sigma_consensus` for problems with weighted refits (``weighted_final``), otherwise
     least squares on all inliers, repeated until the inlier set no longer changes."""
     if problem.weighted_final and problem.refit_batch is not None:
-        model = _sigma_consensus(problem, model, thr2)
-        return model, problem.residuals(model[None])[0] < thr2
+        model, r2, _ = _sigma_consensus(problem, model, thr2)
+        return model, r2 < thr2
     mask = problem.residuals(model[None])[0] < thr2
     for _ in range(_FINAL_STEPS):
         if mask.sum() < problem.refit_min:
@@ -242,15 +290,8 @@ def _final_fit(problem, model, thr2):
 # regularised upper incomplete gamma is closed-form: Q(3/2, x) = erfc(sqrt x) + 2 sqrt(x / pi) exp(-x).
 _SIGMA_K = 3.644
 _SIGMA_STEPS = 6
-_SIGMA_TOL = 0.01  # stop when no weight changes by more than this
-
-
-def _upper_gamma_3_2(x):
-    """Regularised upper incomplete gamma ``Q(3/2, x)`` (elementwise, ``x >= 0``)."""
-    from scipy.special import erfc  # lazily: importing the solver must not load SciPy
-
-    r = np.sqrt(x)
-    return erfc(r) + (2.0 / np.sqrt(np.pi)) * r * np.exp(-x)
+_SIGMA_RTOL = 1e-3  # stop when a step lowers the loss by less than this fraction
+_FINAL_SIGMA_STEPS = 2  # accurate steps after a local optimisation with refit_fast
 
 
 _SIGMA_TAIL = math.erfc(_SIGMA_K / math.sqrt(2.0)) + _SIGMA_K * math.sqrt(2.0 / math.pi) * math.exp(-0.5 * _SIGMA_K**2)
@@ -259,37 +300,76 @@ _SIGMA_TAIL = math.erfc(_SIGMA_K / math.sqrt(2.0)) + _SIGMA_K * math.sqrt(2.0 / 
 def sigma_consensus_weights(r2, sigma_max):
     """MAGSAC++ weights ``(N,)`` in [0, 1] of squared residuals ``r2 (N,)`` (pixels^2) for a
     noise scale marginalised over ``(0, sigma_max]`` (see the comment above; 1 at r = 0)."""
-    tail = _SIGMA_TAIL
-    x = np.where(np.isfinite(r2), r2, np.inf) / (2.0 * sigma_max * sigma_max)
-    w = (_upper_gamma_3_2(np.minimum(x, 0.5 * _SIGMA_K**2)) - tail) / (1.0 - tail)
-    return np.where(x < 0.5 * _SIGMA_K**2, w, 0.0)
+    return _sigma_terms(r2, sigma_max)[0]
 
 
-def _sigma_consensus(problem, model, thr2):
-    """sigma-consensus++ polish (MAGSAC++'s final step): iteratively re-weighted least squares
-    with the weights of :func:`sigma_consensus_weights`, ``sigma_max`` = the threshold. Unlike a
-    fit on the hard inlier set it does not depend on which side of the threshold a
-    borderline pair falls, which is what makes flat MSAC landscapes (few, noisy inliers) land
-    on a different model from run to run. Keeps the input model if a step fails or loses more
-    than a tenth of the threshold inliers (the weights reach beyond the threshold)."""
+_GAMMA_5_2 = 0.75 * math.sqrt(math.pi)
+
+
+def sigma_consensus_loss(r2, sigma_max):
+    """MAGSAC++ loss ``rho`` of squared residuals ``r2 (..., N)`` (pixels^2), elementwise: the
+    function whose IRLS weights are :func:`sigma_consensus_weights` (``rho'(r) = r w(r)``), so
+    about ``r^2 / 2`` for small ``r``, smooth, and constant from ``3.64 sigma_max`` on (NaN and
+    inf count as that constant). With ``X = r^2 / (2 sigma_max^2)``, ``a = 3/2``,
+    ``rho = sigma_max^2 (X Q(a, X) + a P(a + 1, X) - Q(a, k^2/2) X) / (1 - Q(a, k^2/2))``
+    (integrating the weight, using ``int_0^X Q(a, x) dx = X Q(a, X) + a P(a + 1, X)``), with
+    ``P(5/2, X) = 1 - Q(3/2, X) - X^(3/2) exp(-X) / Gamma(5/2)``. Summed over the points it is
+    MAGSAC++'s model quality (lower is better; Barath et al. 2020, eq. 8 up to constants)."""
+    return _sigma_terms(r2, sigma_max)[1]
+
+
+def _sigma_terms(r2, sigma_max):
+    """Weights and loss of :func:`sigma_consensus_weights` / :func:`sigma_consensus_loss` at once
+    (they share the incomplete gamma function, the expensive part)."""
+    from scipy.special import erfc  # lazily: importing the solver must not load SciPy
+
+    x = np.minimum(np.where(np.isnan(r2), np.inf, r2) / (2.0 * sigma_max * sigma_max), 0.5 * _SIGMA_K**2)
+    r = np.sqrt(x)
+    e = np.exp(-x)
+    q = erfc(r) + (2.0 / np.sqrt(np.pi)) * r * e
+    w = (q - _SIGMA_TAIL) / (1.0 - _SIGMA_TAIL)  # 0 at the cut x = k^2 / 2 (up to rounding)
+    w = np.where(x < 0.5 * _SIGMA_K**2, w, 0.0)
+    p = 1.0 - q - x * r * e / _GAMMA_5_2
+    loss = (sigma_max * sigma_max / (1.0 - _SIGMA_TAIL)) * (x * q + 1.5 * p - _SIGMA_TAIL * x)
+    return w, loss
+
+
+def _sigma_consensus(problem, model, thr2, r2=None, refit=None, steps=_SIGMA_STEPS):
+    """sigma-consensus++ (MAGSAC++'s local optimisation and final step): iteratively
+    re-weighted least squares with the weights of :func:`sigma_consensus_weights`,
+    ``sigma_max`` = the threshold, i.e. a descent on :func:`sigma_consensus_loss`. Unlike a fit
+    on the hard inlier set it does not depend on which side of the threshold a borderline
+    pair falls, which is what makes flat MSAC landscapes (few, noisy inliers) land on a
+    different model from run to run. A step is taken only if it lowers the loss and keeps at
+    least nine tenths of the threshold inliers (the weights reach beyond the threshold); it
+    stops when the loss gains less than ``_SIGMA_RTOL`` relative, or after ``_SIGMA_STEPS``.
+    ``refit`` (default ``problem.refit_batch``) fits the weighted models. Returns
+    ``(model, r2, loss)``: the residuals and summed loss of the returned model."""
+    refit = problem.refit_batch if refit is None else refit
     sigma_max = np.sqrt(thr2)
-    r2 = problem.residuals(model[None])[0]
+    if r2 is None:
+        r2 = problem.residuals(model[None])[0]
     count = int((r2 < thr2).sum())
-    w = sigma_consensus_weights(r2, sigma_max)
-    for _ in range(_SIGMA_STEPS):
+    w, loss = _sigma_terms(r2, sigma_max)
+    loss = float(loss.sum())
+    for _ in range(steps):
         if (w > 0).sum() < problem.refit_min:
             break
-        new = problem.refit_batch(w[None], model)
+        new = refit(w[None], model)
         if not len(new):
             break
-        r2 = problem.residuals(new[:1])[0]
-        if (r2 < thr2).sum() < 0.9 * count:
+        new_r2 = problem.residuals(new[:1])[0]
+        if (new_r2 < thr2).sum() < 0.9 * count:
             break
-        model, w_old = new[0], w
-        w = sigma_consensus_weights(r2, sigma_max)
-        if np.abs(w - w_old).max() < _SIGMA_TOL:
-            break  # the weights are at their fixed point
-    return model
+        new_w, new_loss = _sigma_terms(new_r2, sigma_max)
+        new_loss = float(new_loss.sum())
+        if not new_loss < loss:
+            break
+        gain = loss - new_loss
+        model, r2, w, loss = new[0], new_r2, new_w, new_loss
+        if gain < _SIGMA_RTOL * loss:
+            break
+    return model, r2, loss
 
 
 def _check_options(func, threshold, confidence, max_iterations, min_iterations):
@@ -327,30 +407,58 @@ def _run_ransac(problem, threshold, confidence, seed, max_iterations, min_iterat
     n, m = problem.n, problem.sample_size
     thr2 = threshold * threshold
     rng = np.random.default_rng(seed)
+    magsac = problem.weighted_final and problem.refit_batch is not None
     batch_cap = int(np.clip(_MAX_RESIDUALS_PER_BATCH // max(1, n * problem.models_per_sample), 8, _MAX_BATCH))
-    best_model, best_cost, best_count = None, np.inf, 0
+    best_model, best_score, best_count, best_r2 = None, np.inf, 0, None
+    best_raw = np.inf  # the best MAGSAC++ quality of a hypothesis before local optimisation
     needed, drawn, batch = max_iterations, 0, _FIRST_BATCH
     while drawn < min(max_iterations, max(needed, min_iterations)):
         target = min(max_iterations, max(needed, min_iterations))
-        count = int(min(batch, batch_cap, target - drawn))
-        batch *= 2
+        # the rest at once when it is at most twice the batch: a tail batch of a few samples
+        # costs as much NumPy overhead as a full one
+        count = int(min(batch_cap, target - drawn if target - drawn <= 2 * batch else batch))
+        batch *= _BATCH_GROWTH  # few batches: each costs ~0.2 ms of NumPy call overhead
         samples = draw_samples(rng, n, m, count)
         drawn += count
         if problem.sample_ok is not None:
             samples = samples[problem.sample_ok(samples)]
         if len(samples):
             models, _ = problem.solve(samples)
-            if len(models) and best_count and n > 2 * _PREVIEW:
+            if len(models) > 1 and n > 2 * _PREVIEW:
                 models = _preview(problem, models, best_count / n, thr2, rng)
             if len(models):
                 r2 = problem.residuals(models)
                 costs = _msac_cost(r2, thr2)
-                k = int(np.argmin(costs))
-                if costs[k] < best_cost:
-                    best_model, best_cost = models[k], float(costs[k])
-                    if local_optimization:
-                        best_model, best_cost = _local_optimization(problem, best_model, best_cost, thr2, rng)
-                    best_count = int((problem.residuals(best_model[None])[0] < thr2).sum())
+                if magsac:
+                    # MSAC screens (one fmin per residual), the MAGSAC++ quality of the few
+                    # best-screened models decides: it prefers the right model where the MSAC
+                    # landscape is flat (BruggeSquare: the model MSAC ranks first is 12 px off).
+                    # A hypothesis is optimised when it beats the best *raw* hypothesis so far,
+                    # not the best optimised model: a raw model a little worse than an optimised
+                    # one may optimise into a better basin (Eiffel, seed 1: raw 1810 against an
+                    # optimised 1783, which optimises to 1720 and the right 79 inliers)
+                    top = np.argsort(costs)[:_MAGSAC_TOP] if len(costs) > _MAGSAC_TOP else np.arange(len(costs))
+                    scores = _sigma_terms(r2[top], threshold)[1].sum(axis=1)
+                    k = int(np.argmin(scores))
+                    improved = False
+                    if scores[k] < best_raw:
+                        best_raw = float(scores[k])
+                        model, model_r2, score = models[top[k]], r2[top[k]], best_raw
+                        if local_optimization:
+                            model, model_r2, score = _magsac_local_optimization(
+                                problem, model, model_r2, score, thr2, rng)
+                        if score < best_score:
+                            best_model, best_score, best_r2, improved = model, score, model_r2, True
+                else:
+                    k = int(np.argmin(costs))
+                    improved = costs[k] < best_score
+                    if improved:
+                        best_model, best_score, best_r2 = models[k], float(costs[k]), r2[k]
+                        if local_optimization:
+                            best_model, best_score = _local_optimization(problem, best_model, best_score, thr2, rng)
+                            best_r2 = problem.residuals(best_model[None])[0]
+                if improved:
+                    best_count = int((best_r2 < thr2).sum())
                     needed = iterations_needed(best_count / n, m, confidence)
         if progress is not None:
             progress(min(1.0, drawn / max(1, min(max_iterations, max(needed, min_iterations)))),
@@ -363,7 +471,13 @@ def _run_ransac(problem, threshold, confidence, seed, max_iterations, min_iterat
             "are degenerate: all on one line, repeated, or the matches are all wrong); "
             "mark points spread over the image"
         )
-    model, inliers = _final_fit(problem, best_model, thr2)
+    if magsac and local_optimization:
+        model, r2 = best_model, best_r2  # already polished by sigma-consensus++ ...
+        if problem.refit_fast is not None:  # ... with the cheap refit: finish with the accurate one
+            model, r2, _ = _sigma_consensus(problem, model, thr2, r2, steps=_FINAL_SIGMA_STEPS)
+        inliers = r2 < thr2
+    else:
+        model, inliers = _final_fit(problem, best_model, thr2)
     required = min(n, 2 * m) if min_inliers is None else int(min_inliers)
     if inliers.sum() < required:
         raise NotEnoughData(
@@ -410,18 +524,15 @@ def _homography_problem(src, dst, func):
     src_h = homogeneous(src)
     src_nh = homogeneous(src_n)
     ss = (src_nh[:, :, None] * src_nh[:, None, :]).reshape(n, 9)  # s_i s_i^T, for the normal matrices
-    ss_signed = ss[:, _DLT_SS] * _DLT_SIGN  # (N, 81): the 9 x 9 layout of the blocks, see refit_batch
 
     def to_pixels(H_n):
         H = T_d_inv @ H_n @ T_s
         return H / np.linalg.norm(H, axis=(-2, -1), keepdims=True)
 
     def solve(samples):
-        H_n, owner = homography_4point_batch(src_n[samples], dst_n[samples])
-        return to_pixels(H_n), owner
-
-    def sample_ok(samples):
-        return sample_orientation_ok(src_n[samples], dst_n[samples])
+        # closed form, exact in any coordinates: pixels directly, no conditioning round trip;
+        # the collinearity and orientation tests of sample_orientation_ok are folded in
+        return homography_4point_batch(src[samples], dst[samples], oriented=True)
 
     src_hT = np.ascontiguousarray(src_h.T)  # (3, N): one matmul per batch of models
     dst_x, dst_y = dst[:, 0].copy(), dst[:, 1].copy()
@@ -430,7 +541,7 @@ def _homography_problem(src, dst, func):
         # the hot loop's cost: in-place arithmetic, no temporaries beyond two (K, N) arrays. A
         # pair mapped to infinity gives inf or NaN (0/0), which every consumer counts as an
         # outlier (fmin in the MSAC cost, ``<`` for inliers), so no isfinite pass is needed
-        p = H @ src_hT[:, idx]  # (K, 3, N)
+        p = H @ src_hT[:, idx]  # (K, 3, N): batched matmul (no BLAS threads; as fast as one GEMM)
         inv_w = 1.0 / p[:, 2]  # errstate: run_ransac
         ex = p[:, 0] * inv_w
         ex -= dst_x[idx]
@@ -448,7 +559,7 @@ def _homography_problem(src, dst, func):
         # error of the pairs with noise in both images (Hartley & Zisserman 4.2.6). With noise
         # in dst only it reduces to the transfer error (weights 1 / w_i^2). The normal matrix
         # sum A_i^T W_i A_i has 3 x 3 blocks sum c_i s_i s_i^T (s_i = (x, y, 1)), for 6 weights
-        # c_i per pair, so one (K, N) @ (N, 81) product gives the K matrices at once.
+        # c_i per pair: one (K, 6, N) @ (N, 9) product gives the six blocks of all K matrices.
         H_n = T_d @ H @ T_s_inv
         H_n = H_n / np.linalg.norm(H_n)
         x_d, y_d = dst_n[:, 0], dst_n[:, 1]
@@ -466,7 +577,8 @@ def _homography_problem(src, dst, func):
             w11, w12, w22 = j11 / det, -j01 / det, j00 / det
         coef = np.stack([w11, w12, w22, w11 * x_d + w12 * y_d, w12 * x_d + w22 * y_d,
                          w11 * x_d * x_d + 2 * w12 * x_d * y_d + w22 * y_d * y_d], axis=1)
-        M = (masks.astype(float) @ (coef[:, _DLT_COEF] * ss_signed)).reshape(-1, 9, 9)
+        blocks = (np.asarray(masks, dtype=float)[:, None, :] * coef.T[None]) @ ss  # (K, 6, 9)
+        M = (blocks[:, _DLT_COEF, _DLT_SS] * _DLT_SIGN).reshape(-1, 9, 9)
         vals, vecs = np.linalg.eigh(M)
         H_new = to_pixels(vecs[:, :, 0].reshape(-1, 3, 3))  # unit Frobenius norm
         ok = (vals[:, 1] > 1e-14 * vals[:, -1]) & np.isfinite(H_new).all(axis=(1, 2))
@@ -478,7 +590,7 @@ def _homography_problem(src, dst, func):
         return H_new[0] if len(H_new) else None
 
     return RobustProblem(func, "a homography", "point pairs", n, 4, solve, residuals, refit, refit_min=5,
-                         sample_ok=sample_ok, refit_batch=refit_batch, weighted_final=True)
+                         refit_batch=refit_batch, weighted_final=True)
 
 
 def ransac_homography(src, dst, threshold=3.0, confidence=0.999, seed=0, *, max_iterations=DEFAULT_MAX_ITERATIONS,
@@ -508,8 +620,10 @@ def _sampson_squared(F, h1T, h2T):
     """Squared Sampson distances ``(K, N)`` in pixels of models ``F (K, 3, 3)`` for homogeneous
     pixels given transposed, ``h1T, h2T (3, N)`` (third row ones); ``inf`` or NaN where
     undefined (a pair exactly at both epipoles), which counts as an outlier everywhere."""
-    Fx1 = F @ h1T  # (K, 3, N): batched matmul, far faster than the equivalent einsum
-    Ftx2 = np.swapaxes(F, 1, 2) @ h2T
+    # batched (K, 3, 3) @ (3, N) matmuls: twice as fast as einsum, and unlike one (3K, 3) @ (3, N)
+    # GEMM they never start BLAS threads (which cost 10x on a busy machine)
+    Fx1 = F @ h1T  # (K, 3, N)
+    Ftx2 = np.swapaxes(F[:, :, :2], 1, 2) @ h2T  # rows 0, 1 of F^T x2: (K, 2, N)
     num = Fx1[:, 0] * h2T[0]
     num += Fx1[:, 1] * h2T[1]
     num += Fx1[:, 2]  # h2T[2] = 1
@@ -529,6 +643,8 @@ def _fundamental_problem(x1, x2, func):
     h1, h2 = homogeneous(x1), homogeneous(x2)
     h1T, h2T = np.ascontiguousarray(h1.T), np.ascontiguousarray(h2.T)
     hn1, hn2 = homogeneous(n1), homogeneous(n2)
+    A = (hn2[:, :, None] * hn1[:, None, :]).reshape(n, 9)  # 8-point rows (notes 5.3), normalised
+    AA = (A[:, :, None] * A[:, None, :]).reshape(n, 81)  # their outer products, for the normal matrices
 
     def to_pixels(F_n):
         F = np.swapaxes(T2, -1, -2) @ F_n @ T1
@@ -549,8 +665,7 @@ def _fundamental_problem(x1, x2, func):
         den = np.sqrt(Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2)
         if not (np.isfinite(den).all() and (den > 1e-8 * den.max()).all()):
             den = np.ones(n)
-        A = (hn2[:, :, None] * hn1[:, None, :]).reshape(n, 9) / den[:, None]
-        M = (masks.astype(float) @ (A[:, :, None] * A[:, None, :]).reshape(n, 81)).reshape(-1, 9, 9)
+        M = ((np.asarray(masks, dtype=float) / (den * den)) @ AA).reshape(-1, 9, 9)
         vals, vecs = np.linalg.eigh(M)  # normal equations: 9 x 9, cheaper than the SVD of A
         u, s, vt = np.linalg.svd(vecs[:, :, 0].reshape(-1, 3, 3))
         s[:, 2] = 0.0  # rank 2 (notes 5.3.2)
@@ -602,7 +717,7 @@ def _essential_problem(x1, x2, K1, K2, func):
     K1_inv, K2_inv = np.linalg.inv(K1), np.linalg.inv(K2)
 
     def solve(samples):
-        return essential_5point_batch(y1[samples], y2[samples])
+        return essential_5point_batch(y1[samples], y2[samples], polish=False)  # LO refines the winners
 
     def residuals(E, idx=slice(None)):
         # the Sampson distance in pixels of F = K2^-T E K1^-1: exact pixel units, no focal scaling
@@ -613,14 +728,38 @@ def _essential_problem(x1, x2, K1, K2, func):
         return E_new if np.isfinite(E_new).all() else None
 
     def refit_batch(weights, E):
-        # weighted Sampson least squares (the sigma-consensus++ polish; lo_inner=0, so never masks)
+        # weighted Sampson least squares over essential matrices (the final polish)
         out = [refine_essential(E, x1, x2, K1, K2, weights=w, max_iterations=3)
                for w in np.asarray(weights, dtype=float)]
         out = [e for e in out if np.isfinite(e).all()]
         return np.array(out) if out else np.empty((0, 3, 3))
 
+    g1, g2 = homogeneous(y1), homogeneous(y2)
+    kron = (g2[:, :, None] * g1[:, None, :]).reshape(n, 9)  # y2 (x) y1: rows of y2^T E y1 = 0
+    kron_outer = (kron[:, :, None] * kron[:, None, :]).reshape(n, 81)
+
+    def refit_fast(weights, E):
+        # the local optimisation's refit, batched: weighted linear 8-point on y = K^-1 x (notes
+        # 5.3, eq. 94 rows) with each row divided by the pixel Sampson denominator of the
+        # current E (so the weighted algebraic error is the Sampson error, as for F), then
+        # projected onto the essential matrices (singular values (1, 1, 0), H&Z 9.6.1);
+        # about 20 NumPy calls for all weight vectors instead of a Levenberg-Marquardt each
+        F = K2_inv.T @ E @ K1_inv
+        Fx1 = h1 @ F.T
+        Ftx2 = h2 @ F
+        den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
+        if not (np.isfinite(den).all() and (den > 1e-16 * den.max()).all()):
+            den = np.ones(n)
+        M = ((np.asarray(weights, dtype=float) / den) @ kron_outer).reshape(-1, 9, 9)
+        vals, vecs = np.linalg.eigh(M)
+        u, _, vt = np.linalg.svd(vecs[:, :, 0].reshape(-1, 3, 3))
+        E_new = (u[:, :, :2] @ vt[:, :2, :]) / np.sqrt(2.0)  # U diag(1, 1, 0) V^T, unit norm
+        ok = (vals[:, 1] > 1e-14 * vals[:, -1]) & np.isfinite(E_new).all(axis=(1, 2))
+        ok &= (np.asarray(weights) > 0).sum(axis=1) >= 8  # the linear fit needs 8 pairs
+        return E_new[ok]
+
     return RobustProblem(func, "an essential matrix", "point pairs", n, 5, solve, residuals, refit, refit_min=6,
-                         models_per_sample=10, lo_inner=0, refit_batch=refit_batch, weighted_final=True)
+                         models_per_sample=10, refit_batch=refit_batch, weighted_final=True, refit_fast=refit_fast)
 
 
 def _intrinsics(K, name, func):
@@ -639,10 +778,11 @@ def ransac_relative_pose(x1, x2, K1, K2, threshold=1.0, confidence=0.999, seed=0
     ``N >= 6`` (5 pairs leave up to ten solutions). Minimal samples: the 5-point solver
     (:mod:`.essential_5point`) on ``K^-1 x``. An inlier has Sampson distance below
     ``threshold`` pixels for ``F = K2^-T E K1^-1``, i.e. exactly the pixel-space Sampson
-    distance of :func:`ransac_fundamental` (no approximation through a focal length). Refits
-    minimise that error over essential matrices (Levenberg-Marquardt,
-    :func:`~.essential.refine_essential`), the final fit its sigma-consensus++ weighted form
-    (:func:`~.essential.refine_essential` with weights, module docstring). The pose is the decomposition of ``E``
+    distance of :func:`ransac_fundamental` (no approximation through a focal length). The
+    local optimisation refits by a Sampson-weighted linear 8-point on ``K^-1 x`` projected to
+    an essential matrix (cheap, batched); the final fit minimises the weighted Sampson error
+    over essential matrices (Levenberg-Marquardt, :func:`~.essential.refine_essential` with the
+    sigma-consensus++ weights, module docstring). The pose is the decomposition of ``E``
     (:func:`~.essential.decompose_essential`) that puts the most inliers in front of both
     cameras; ``inliers`` is the epipolar inlier set less the pairs that triangulate behind a
     camera. Raises :class:`~.errors.CheiralityError` if no decomposition puts more than half of
@@ -660,8 +800,16 @@ def ransac_relative_pose(x1, x2, K1, K2, threshold=1.0, confidence=0.999, seed=0
     E, inliers = result.model, result.inliers
     y1, y2 = normalized_coordinates(x1[inliers], K1), normalized_coordinates(x2[inliers], K2)
     candidates = decompose_essential(E)
-    counts = [cheirality_counts(R, t, y1, y2) for R, t in candidates]
-    best = int(np.argmax([c for c, _ in counts]))
+    # each pair is in front of both cameras for exactly one candidate: when one candidate holds
+    # 80 % of a spread subset of 64 pairs it is the answer, and only its mask is needed in full
+    sub = np.unique(np.linspace(0, len(y1) - 1, min(len(y1), _CHEIRALITY_SUBSET)).astype(int))
+    sub_counts = [cheirality_counts(R, t, y1[sub], y2[sub])[0] for R, t in candidates]
+    best = int(np.argmax(sub_counts))
+    if len(sub) < len(y1) and sub_counts[best] >= 0.8 * len(sub):
+        counts = {best: cheirality_counts(*candidates[best], y1, y2)}
+    else:
+        counts = {k: cheirality_counts(R, t, y1, y2) for k, (R, t) in enumerate(candidates)}
+        best = max(counts, key=lambda k: counts[k][0])
     if 2 * counts[best][0] <= int(inliers.sum()):
         raise CheiralityError(
             f"{func}: no relative pose puts more than half of the {int(inliers.sum())} epipolar inliers in front "

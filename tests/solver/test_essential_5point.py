@@ -41,6 +41,19 @@ def test_true_essential_matrix_is_among_the_candidates():
     assert (np.bincount(owner, minlength=200) <= 10).all()
 
 
+def test_unpolished_candidates_are_close_enough_for_ransac():
+    """polish=False (RANSAC's hypotheses) skips the Gauss-Newton steps: the truth is still among
+    the candidates to ~1e-6 (measured: ~1e-10 typical), and polishing only moves them closer."""
+    rng = np.random.default_rng(8)
+    y1, y2, E_true = random_samples(rng, 200)
+    E, owner = essential_5point_batch(y1, y2, polish=False)
+    errors = np.array([closest(E[owner == b], E_true[b]) for b in range(len(E_true))])
+    assert np.median(errors) < 1e-8 and np.max(errors) < 1e-5
+    E_p, owner_p = essential_5point_batch(y1, y2)
+    errors_p = np.array([closest(E_p[owner_p == b], E_true[b]) for b in range(len(E_true))])
+    assert np.max(errors_p) < 1e-8 and np.median(errors_p) <= np.median(errors)
+
+
 def test_every_candidate_satisfies_the_constraints():
     rng = np.random.default_rng(6)
     y1, y2, _ = random_samples(rng, 50)

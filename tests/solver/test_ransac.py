@@ -16,7 +16,7 @@ from solver.homography import apply_homography, fit_homography, transfer_error
 from solver.linalg import normalize_sign_frobenius
 from solver.minimal import fundamental_7point_batch, homography_4point_batch, sample_orientation_ok
 from solver.ransac import (draw_samples, iterations_needed, ransac_fundamental, ransac_homography, ransac_relative_pose,
-                           sigma_consensus_weights)
+                           sigma_consensus_loss, sigma_consensus_weights)
 from solver.so3 import rotation_angle_deg
 
 # ----------------------------------------------------------------------------- minimal solvers
@@ -40,6 +40,27 @@ def test_orientation_test_refuses_collinear_and_flipped_samples():
     flipped = square[[1, 0, 2, 3]]  # a crossing: no homography of a visible plane does that
     ok = sample_orientation_ok(np.stack([square, square, collinear]), np.stack([square * 2 + 1, flipped, square]))
     assert ok.tolist() == [True, False, False]
+
+
+def test_oriented_4point_solver_agrees_with_the_orientation_test():
+    """With oriented=True the solver refuses what sample_orientation_ok refuses (all flipped
+    samples; the thin-triangle cut uses another scale, so a few samples near it may differ),
+    and what it keeps is still exact."""
+    rng = np.random.default_rng(3)
+    B = 400
+    H_true = np.eye(3) + 0.3 * rng.normal(size=(B, 3, 3))
+    src = rng.uniform(-1, 1, size=(B, 4, 2))
+    dst = np.stack([apply_homography(H_true[b], src[b]) for b in range(B)])
+    dst[: B // 2] = rng.uniform(-1, 1, size=(B // 2, 4, 2))  # mismatches: many flip orientation
+    H, owner = homography_4point_batch(src, dst, oriented=True)
+    kept = np.zeros(B, dtype=bool)
+    kept[owner] = True
+    assert (kept == sample_orientation_ok(src, dst)).mean() > 0.97
+    assert not kept[~sample_orientation_ok(src, dst, min_sine=0.0)].any()  # flipped: always refused
+    assert 10 < kept[: B // 2].sum() < 0.5 * (B // 2) and kept[B // 2 :].sum() >= 0.9 * (B // 2)
+    for k, b in enumerate(owner):
+        if b >= B // 2:
+            assert np.linalg.norm(normalize_sign_frobenius(H[k]) - normalize_sign_frobenius(H_true[b])) < 1e-8
 
 
 def test_fundamental_7point_batch_contains_the_truth():
@@ -90,6 +111,42 @@ def test_sigma_consensus_weights_are_the_magsac_marginal():
 
     ref = np.array([marginal(ri) for ri in r[1:8]])
     assert np.allclose(w[1:8] / w[1], ref / ref[0], rtol=1e-6, atol=1e-12)
+
+
+def test_sigma_consensus_loss_is_the_integral_of_the_weights():
+    """rho'(r) = r w(r) (so IRLS with the weights descends on the loss), rho ~ r^2 / 2 near 0,
+    constant from k sigma_max on (and for NaN / inf): checked by finite differences."""
+    sigma_max, k = 3.0, 3.644
+    r = np.array([0.01, 0.3, 1.0, 2.5, 3.0, 5.0, 8.0, 10.5])
+    h = 1e-6
+    d = (sigma_consensus_loss((r + h) ** 2, sigma_max) - sigma_consensus_loss((r - h) ** 2, sigma_max)) / (2 * h)
+    assert np.allclose(d, r * sigma_consensus_weights(r**2, sigma_max), rtol=1e-5, atol=1e-7)
+    assert sigma_consensus_loss(np.array([1e-4]), sigma_max)[0] == pytest.approx(0.5e-4, rel=1e-3)
+    far = sigma_consensus_loss(np.array([(k * sigma_max) ** 2, 1e6, np.inf, np.nan]), sigma_max)
+    assert np.allclose(far, far[0]) and far[0] > sigma_consensus_loss(np.array([100.0]), sigma_max)[0]
+
+
+def test_magsac_quality_ranks_the_flat_pair_right(shared_data):
+    """BruggeSquare at 3 px: a model 11.9 px off on the validation points has a lower MSAC cost
+    than the one 3.0 px off (the flat landscape of FLAT below), the MAGSAC++ quality ranks them
+    the right way round; ransac_homography, which selects by it, lands on the good one for
+    most seeds (a seed that stops before sampling the 13 true inliers still may not)."""
+    data = np.loadtxt(shared_data / "homography-pairs" / "BruggeSquare_pts.txt")
+    put, val = data[data[:, 6] == 0], data[data[:, 6] == 1]
+    src, dst = put[:, 3:5], put[:, 0:2]
+    results = [ransac_homography(src, dst, 3.0, seed=s) for s in range(6)]
+    rms = np.array([np.sqrt(np.mean(transfer_error(H, val[:, 3:5], val[:, 0:2]) ** 2)) for H, _ in results])
+    assert (rms < 3.5).sum() >= 4, rms
+    good = results[int(np.argmin(rms))][0]
+    # the wrong basin: where runs without local optimisation often end (about half of the seeds)
+    for seed in range(6, 30):
+        bad, _ = ransac_homography(src, dst, 3.0, seed=seed, min_iterations=2000, local_optimization=False)
+        if np.sqrt(np.mean(transfer_error(bad, val[:, 3:5], val[:, 0:2]) ** 2)) > 8.0:
+            break
+    assert np.sqrt(np.mean(transfer_error(bad, val[:, 3:5], val[:, 0:2]) ** 2)) > 8.0
+    r_good, r_bad = transfer_error(good, src, dst) ** 2, transfer_error(bad, src, dst) ** 2
+    assert np.minimum(r_bad, 9.0).sum() < np.minimum(r_good, 9.0).sum()  # MSAC prefers the bad one
+    assert sigma_consensus_loss(r_good, 3.0).sum() < sigma_consensus_loss(r_bad, 3.0).sum()
 
 
 # ----------------------------------------------------------------------------- synthetic problems
