@@ -35,6 +35,9 @@ from .errors import EpipoleError
 from .jobs import ModalJobOperator, WorkerJob
 
 MAX_TEXTURE = 8192
+# Tiles baked on this many threads (NumPy releases the GIL in its loops; the result does not
+# depend on it); each holds ~130 MiB of tile temporaries at tile 512.
+BAKE_WORKERS = max(1, min(4, (os.cpu_count() or 1)))
 
 
 def _solver():
@@ -526,7 +529,7 @@ def compute_bake(plan, mode, progress=None, cancel=None):
     try:
         return solver.bake.bake_texture(plan["V"], plan["tri"], plan["uvs"], plan["photos"],
                                         (plan["size"], plan["size"]), mode=mode, padding=plan["padding"],
-                                        progress=progress, cancel=cancel)
+                                        tile=512, workers=BAKE_WORKERS, progress=progress, cancel=cancel)
     except solver.Cancelled:
         raise
     except solver.SolverError as exc:
