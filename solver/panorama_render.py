@@ -263,14 +263,15 @@ def sample_bilinear(image, px, py):
     step_x = 1 if w > 1 else 0
     step_y = w if h > 1 else 0
     i00 = y0 * w + x0
-    # np.take along axis 0 gathers whole pixels and is several times faster than flat[i00]
-    A = np.take(flat, i00, axis=0).astype(np.float32)
-    B = np.take(flat, i00 + step_x, axis=0).astype(np.float32)
+    # np.take along axis 0 gathers whole pixels and is several times faster than flat[i00]; its
+    # result is a new array, so a float32 photo needs no second copy to be worked on in place
+    A = np.take(flat, i00, axis=0).astype(np.float32, copy=False)
+    B = np.take(flat, i00 + step_x, axis=0).astype(np.float32, copy=False)
     B -= A
     B *= dx
     A += B  # top row: A + dx (B - A)
-    C = np.take(flat, i00 + step_y, axis=0).astype(np.float32)
-    D = np.take(flat, i00 + step_y + step_x, axis=0).astype(np.float32)
+    C = np.take(flat, i00 + step_y, axis=0).astype(np.float32, copy=False)
+    D = np.take(flat, i00 + step_y + step_x, axis=0).astype(np.float32, copy=False)
     D -= C
     D *= dx
     C += D  # bottom row
