@@ -376,3 +376,35 @@ class _Reports:
 
     def report(self, kind, message):
         self.reports.append((set(kind).pop(), message))
+
+
+@pytest.mark.parametrize("op", ["delaunay_mesh", "planar_face", "bake_texture", "place_on_plane"])
+def test_undo_after_a_surface_operator_restores_the_scene(solved, tmp_path, op):
+    bpy, cameras, X, *_ = solved
+    from solve_helpers import start_undo
+
+    ep = bpy.context.scene.epipole
+    if op == "bake_texture":
+        s, R, t = _wall_scene(bpy, cameras, X, tmp_path)
+        _wall_object(bpy, s, R, t, uvs=False)
+    if op == "place_on_plane":
+        bridge = addon_module("bridge")
+        bridge.set_mark(ep.photos["a.png"], "q", 100.0, 120.0)
+        bridge.sync_points(bpy.context.scene)
+        kwargs = dict(point="q", plane="p00, p01, p02")
+    else:
+        kwargs = {"size": 32} if op in ("planar_face", "bake_texture") else {}
+    start_undo(bpy)
+    before = (census(bpy), len(bpy.data.images), len(bpy.data.materials), ep.points["p00"].solved,
+              ep.points.get("q") and ep.points["q"].solved)
+    assert getattr(bpy.ops.epipole, op)(**kwargs) == {"FINISHED"}
+    bpy.ops.ed.undo_push(message=f"after {op}")
+    ep = bpy.context.scene.epipole
+    after = (census(bpy), len(bpy.data.images), len(bpy.data.materials), ep.points["p00"].solved,
+             ep.points.get("q") and ep.points["q"].solved)
+    assert after != before
+    bpy.ops.ed.undo()
+    bpy.context.view_layer.update()
+    ep = bpy.context.scene.epipole
+    assert (census(bpy), len(bpy.data.images), len(bpy.data.materials), ep.points["p00"].solved,
+            ep.points.get("q") and ep.points["q"].solved) == before
