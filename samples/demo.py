@@ -17,7 +17,7 @@ Steps, each through the add-on's own operators and bridge, as an artist's clicks
 4. also a Delaunay mesh of the marks of the photo that marks most points (``epipole.delaunay_mesh``,
    notes 3.1), kept in a hidden collection beside the rectified faces, for comparison;
 5. save ``demo.blend`` (textures as PNGs beside it) and render ``preview.png`` with Cycles from a
-   viewpoint no photo was taken from.
+   viewpoint no photo was taken from (a sun, a sky and a plain ground plane for the look).
 
 It prints the solve summary (RMS per photo, warnings), the meshes and where the files are. With a
 ``truth.json`` beside the project (synthetic samples) it also prints the camera errors against
@@ -163,6 +163,30 @@ def preview_camera(scene, ep, model):
     return cam, nearest
 
 
+def add_ground(scene, model):
+    """A plain ground plane under the model (z is up in the sample's floor-constrained frame),
+    only for the preview's shadows."""
+    corners = [model.matrix_world @ v.co for v in model.data.vertices]
+    z = min(c.z for c in corners)
+    cx = sum(c.x for c in corners) / len(corners)
+    cy = sum(c.y for c in corners) / len(corners)
+    r = 4.0 * max(max(abs(c.x - cx), abs(c.y - cy)) for c in corners)
+    mesh = bpy.data.meshes.new("Preview Ground")
+    mesh.from_pydata([(cx - r, cy - r, z), (cx + r, cy - r, z), (cx + r, cy + r, z), (cx - r, cy + r, z)], [],
+                     [(0, 1, 2, 3)])
+    mat = bpy.data.materials.new("Preview Ground")
+    mat.diffuse_color = (0.3, 0.29, 0.27, 1.0)
+    if bpy.app.version < (5, 0, 0):
+        mat.use_nodes = True
+    bsdf = next((n for n in mat.node_tree.nodes if n.type == "BSDF_PRINCIPLED"), None)
+    if bsdf is not None:
+        bsdf.inputs["Base Color"].default_value = (0.3, 0.29, 0.27, 1.0)
+    mesh.materials.append(mat)
+    ground = bpy.data.objects.new("Preview Ground", mesh)
+    scene.collection.objects.link(ground)
+    return ground
+
+
 def render_preview(scene, camera, path, samples, resolution):
     world = scene.world or bpy.data.worlds.new("Epipole Demo World")
     scene.world = world
@@ -171,10 +195,10 @@ def render_preview(scene, camera, path, samples, resolution):
     bg = world.node_tree.nodes.get("Background")
     if bg is not None:
         bg.inputs["Color"].default_value = (0.8, 0.85, 0.9, 1.0)
-        bg.inputs["Strength"].default_value = 1.0
+        bg.inputs["Strength"].default_value = 0.7
     sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
-    sun.data.energy = 2.5
-    sun.rotation_euler = (math.radians(50), 0.0, math.radians(30))
+    sun.data.energy = 3.5
+    sun.rotation_euler = (math.radians(40), 0.0, camera.rotation_euler.z + math.radians(50))
     scene.collection.objects.link(sun)
     scene.camera = camera
     scene.render.engine = "CYCLES"
@@ -282,6 +306,7 @@ def run(args):
         say(f"Delaunay mesh '{delaunay.name}': {len(delaunay.data.polygons)} triangles (hidden collection)")
 
         camera, off = preview_camera(context.scene, ep, model)
+        add_ground(context.scene, model)
         bpy.ops.wm.save_as_mainfile(filepath=blend)
         t1 = time.perf_counter()
         render_preview(context.scene, camera, preview, args.samples, args.resolution)
