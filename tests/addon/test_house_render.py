@@ -26,12 +26,15 @@ from solver.alignment import apply_similarity, fit_similarity
 
 SAMPLE = REPO_ROOT / "samples" / "house"
 TEXTURE = 512
-# Measured (bpy 4.5 and 5.0): see the assertions. The photos resolve ~2 cm per pixel and the
-# true textures 1 cm per texel (bricks with 1.2 cm mortar lines), so the bake cannot reach the
-# true texture's fine detail: it is compared with the truth averaged over each texel's footprint
-# (4 x 4 samples per texel, the texture a perfect bake at this size would hold).
+# The photos resolve ~2 cm per pixel and the true textures 1 cm per texel (bricks with 1.2 cm
+# mortar lines), so the bake cannot hold the true texture's finest detail: it is compared with
+# the truth averaged over each texel's footprint (4 x 4 samples per texel, what a perfect bake at
+# this size would hold). Measured: 29.6 dB (bpy 4.5 and 5.0). The true front wall against itself
+# moved by 5 mm scores 26.2 dB (1 cm: 21.3 dB), so 28 dB (the floor) fails a bake that is
+# off by half a centimetre. The render comparison (Cycles noise at 8 samples, JPEG, the blur of
+# the photos): 29.5 dB / silhouette IoU 0.999 on bpy 4.5, 27.2 dB / 0.988 on bpy 5.0.
 BAKE_PSNR_MIN_DB = 28.0
-RENDER_PSNR_MIN_DB = 24.0
+RENDER_PSNR_MIN_DB = 25.0
 
 
 def _load(name, path):
