@@ -16,6 +16,14 @@ resolution: beyond one photo pixel per texel a closer photo adds no detail) and 
 from 0 to 1 over ``border_px`` pixels from the photo's border (hides seams at photo edges).
 Texels with ``cos(theta) < min_cos`` or failing the depth test get weight 0.
 
+Visibility: a depth buffer of the mesh per photo (at most ``depth_resolution`` pixels on the
+long side, eroded by one pixel so that texels at an occluding edge count as hidden). Faces that
+cross the camera plane (a room's walls and floor, furniture reaching behind the camera) are
+clipped to the part in front and inside a slightly widened frustum (Sutherland-Hodgman), not left
+out. A texel is visible when its depth is within ``depth_tolerance`` plus a slope-scaled slack
+(``2 tan(theta)`` buffer pixels of depth change, as shadow maps do) of the buffer: without it an
+obliquely seen surface (a floor) would hide itself behind its own eroded buffer.
+
 Memory: the output is processed in tiles of ``tile x tile`` texels. Per tile the peak is
 about ``tile^2 * 48`` bytes of kept rasterisation records, ``2^19 * ~150`` bytes of
 rasterisation temporaries and ``batch * (C + 3 M + 20) * 8`` bytes of shading temporaries,
@@ -95,6 +103,47 @@ def _project(cam, X, near):
     return z, px
 
 
+def _clip_polygon(P, planes):
+    """Sutherland-Hodgman: the part of the convex polygon ``P (k, 3)`` with ``P @ n + d >= 0``
+    for every ``(n, d)`` of ``planes``; None when less than a triangle is left."""
+    for n, d in planes:
+        side = P @ n + d
+        out = []
+        for i in range(len(P)):
+            j = (i + 1) % len(P)
+            if side[i] >= 0:
+                out.append(P[i])
+            if (side[i] >= 0) != (side[j] >= 0):
+                out.append(P[i] + side[i] / (side[i] - side[j]) * (P[j] - P[i]))
+        if len(out) < 3:
+            return None
+        P = np.array(out)
+    return P
+
+
+def _clipped_triangles(cam, Xc, faces, near, width, height):
+    """Faces crossing the camera plane, clipped to the part in front of it and inside a frustum
+    a little wider than the photo (so that no clipped vertex projects far outside, where a lens
+    polynomial folds back): ``(tri_xy (T, 3, 2), tri_z (T, 3))`` of the fan-triangulated pieces."""
+    corners = np.array([[0, 0], [width, 0], [0, height], [width, height]], dtype=np.float64)
+    xn = cam.normalized_from_pixels(corners)
+    span = xn.max(axis=0) - xn.min(axis=0)
+    (x0, y0), (x1, y1) = xn.min(axis=0) - 0.1 * span, xn.max(axis=0) + 0.1 * span
+    planes = [(np.array([0.0, 0.0, 1.0]), -near),  # z >= near
+              (np.array([1.0, 0.0, -x0]), 0.0), (np.array([-1.0, 0.0, x1]), 0.0),  # x0 <= x / z <= x1
+              (np.array([0.0, 1.0, -y0]), 0.0), (np.array([0.0, -1.0, y1]), 0.0)]
+    pieces = []
+    for f in faces:
+        P = _clip_polygon(Xc[f], planes)
+        if P is not None:
+            pieces.extend((P[0], P[k], P[k + 1]) for k in range(1, len(P) - 1))
+    if not pieces:
+        return np.empty((0, 3, 2)), np.empty((0, 3))
+    P = np.array(pieces)  # (T, 3, 3) camera coordinates
+    px = cam.pixels_from_normalized((P[..., :2] / P[..., 2:]).reshape(-1, 2)).reshape(-1, 3, 2)
+    return px, P[..., 2]
+
+
 def _depth_buffers(vertices, faces, images, depth_resolution, near):
     """One eroded depth buffer per photo at ``depth_resolution`` pixels on the long side.
 
@@ -112,9 +161,15 @@ def _depth_buffers(vertices, faces, images, depth_resolution, near):
         sx, sy = bw / w, bh / h
         z, px = _project(cam, vertices, near)
         tri_z = z[faces]
-        ok = (tri_z > near).all(axis=1)  # faces crossing the camera plane are left out (not clipped)
-        tri_xy = (px[faces] * np.array([sx, sy]))[ok]
-        buf = depth_buffer(tri_xy, tri_z[ok], bw, bh)
+        front = tri_z > near
+        ok = front.all(axis=1)
+        tri_xy, tri_depth = px[faces][ok], tri_z[ok]
+        crossing = front.any(axis=1) & ~ok  # clipped at the near plane (a room's walls, a table)
+        if crossing.any():
+            Xc = vertices @ cam.R.T + cam.t
+            clip_xy, clip_z = _clipped_triangles(cam, Xc, faces[crossing], near, w, h)
+            tri_xy, tri_depth = np.concatenate([tri_xy, clip_xy]), np.concatenate([tri_depth, clip_z])
+        buf = depth_buffer(tri_xy * np.array([sx, sy]), tri_depth, bw, bh)
         out.append(_PhotoData(cam, img, minimum_filter(buf, size=3, mode="nearest"), sx, sy))
     return out
 
@@ -151,7 +206,13 @@ def _weights(photo, X, normals, texel_area, near, depth_tolerance, min_cos, bord
     idx = np.flatnonzero(ok)
     bx = np.clip((px[idx, 0] * photo.sx).astype(np.int64), 0, photo.buffer.shape[1] - 1)
     by = np.clip((px[idx, 1] * photo.sy).astype(np.int64), 0, photo.buffer.shape[0] - 1)
-    visible = z[idx] <= photo.buffer[by, bx] * (1.0 + depth_tolerance)
+    # slope-scaled slack (as in shadow mapping): across one buffer pixel a surface seen at
+    # incidence alpha changes depth by about z tan(alpha) / (f sx); the buffer is eroded by one
+    # pixel, so a surface seen obliquely (a floor) would otherwise hide itself
+    c = cos[idx]
+    tan = np.sqrt(np.maximum(1.0 - c * c, 0.0)) / c
+    slack = depth_tolerance + 2.0 * tan / (cam.K[0, 0] * photo.sx)
+    visible = z[idx] <= photo.buffer[by, bx] + z[idx] * slack
     idx = idx[visible]
     c = cos[idx]
     footprint = c * cam.K[0, 0] * cam.K[1, 1] * texel_area[idx] / z[idx] ** 2

@@ -29,7 +29,7 @@ TEXTURE = 512
 # The photos resolve ~2 cm per pixel and the true textures 1 cm per texel (bricks with 1.2 cm
 # mortar lines), so the bake cannot hold the true texture's finest detail: it is compared with
 # the truth averaged over each texel's footprint (4 x 4 samples per texel, what a perfect bake at
-# this size would hold). Measured: 29.6 dB (bpy 4.5 and 5.0). The true front wall against itself
+# this size would hold). Measured: 30.0 dB (bpy 4.5). The true front wall against itself
 # moved by 5 mm scores 26.2 dB (1 cm: 21.3 dB), so 28 dB (the floor) fails a bake that is
 # off by half a centimetre. The render comparison (Cycles noise at 8 samples, JPEG, the blur of
 # the photos): 29.5 dB / silhouette IoU 0.999 on bpy 4.5, 27.2 dB / 0.988 on bpy 5.0.

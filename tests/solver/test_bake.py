@@ -350,3 +350,35 @@ def test_depth_buffer_keeps_the_nearest_face():
     ramp = depth_buffer(big, np.array([[1.0, 3.0, 1.0]]), 24, 24)
     a = 10.5 / 20.0  # affine coordinate of the centre of pixel (10, 0) along the z = 3 edge
     assert np.isclose(ramp[0, 10], 1.0 / ((1.0 - a) / 1.0 + a / 3.0), rtol=1e-12)
+
+
+def test_faces_crossing_the_camera_plane_still_occlude():
+    """An interior: a table top that reaches behind the camera (crossing its plane, as a room's
+    walls and furniture do) hides the floor under it. The depth buffer clips such faces at the
+    near plane instead of leaving them out, so the hidden floor is not painted with the table."""
+    floor = ((-3.0, -2.0, 0.0), (6.0, 0.0, 0.0), (0.0, 10.0, 0.0))
+    table = ((-0.6, -1.0, 0.8), (1.2, 0.0, 0.0), (0.0, 2.2, 0.0))
+    quads = [floor, table]
+    K = intrinsic_matrix(200.0, 200.0, 160.0, 120.0)
+    cam = camera_looking_at([0.0, 0.0, 1.5], [0.0, 4.0, 0.0], K, width=320, height=240)
+    depth = (np.array([[-0.6, -1.0, 0.8], [0.6, -1.0, 0.8]]) - cam.center) @ cam.R[2]
+    assert (depth < 0).all()  # the table's back edge is behind the camera
+    photo = render(quads, cam)
+    W, H = GRID[0] * CELL, GRID[1] * CELL
+    V, F, UV = build_mesh(quads)
+    truth, inside, q, a, b = true_texture(quads, W, H)
+    floor_tex = inside & (q == 0)
+    c, eu, ev = (np.asarray(x, dtype=np.float64) for x in floor)
+    pts = c + a[floor_tex][:, None] * eu + b[floor_tex][:, None] * ev
+    d = pts - cam.center
+    dist = np.linalg.norm(d, axis=1)
+    hit_quad, _, _, hit_dist = cast(quads, np.broadcast_to(cam.center, d.shape).copy(), d / dist[:, None])
+    under_table = (hit_quad == 1) & (hit_dist < dist - 1e-6)
+    assert under_table.sum() > 50
+    _, cov, _ = bake_texture(V, F, UV, [(cam, photo)], (W, H))
+    painted = cov[floor_tex] > 0
+    assert np.count_nonzero(painted & under_table) <= 0.02 * under_table.sum()
+    # measured: 0 of the 324 hidden texels painted (108 when crossing faces were left out of the
+    # depth buffer), 910 visible ones painted (162 before the slope-scaled depth slack: the oblique
+    # floor, now in the buffer, hid itself)
+    assert np.count_nonzero(painted & ~under_table) > 600
