@@ -311,6 +311,7 @@ class EPIPOLE_PT_surfaces(bpy.types.Panel):
         col = layout.column(align=True)
         col.operator("epipole.delaunay_mesh", icon="MESH_DATA")
         col.operator("epipole.planar_face", icon="MESH_PLANE")
+        col.operator("epipole.join_faces", icon="AUTOMERGE_ON")
         col.operator("epipole.place_on_plane", icon="SNAP_FACE")
         col.operator("epipole.bake_texture", icon="TEXTURE")
 

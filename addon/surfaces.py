@@ -12,6 +12,9 @@ scene is touched, so an error, reported naming the photo or point, leaves the sc
   (``planar_polygon``, 3.3) facing the photos that mark it, UVs in the plane frame and a
   rectified texture from the photo that marks most of the corners and sees the plane most
   frontally (``rectify_plane_texture``, eq. 158-165).
+* ``epipole.join_faces``: the selected Epipole faces and meshes (their vertices named by point)
+  become one mesh over the solved points, corners shared by name, so planar faces meet exactly
+  and the model can be baked as a whole (the sources are hidden).
 * ``epipole.place_on_plane`` ("extend", 3.3): a point marked in the photos and known to lie on the
   plane of the selected solved points is placed where its rays meet that plane
   (``solver.mesh.place_on_plane``), e.g. a window corner seen in one photo only.
@@ -115,6 +118,20 @@ def new_mesh_object(context, name, vertices, faces, uvs=None):
     obj = bpy.data.objects.new(name, mesh)
     photos_module.epipole_collection(context.scene).objects.link(obj)
     return obj
+
+
+def name_vertices(obj, names):
+    """Vertex ``i`` of ``obj`` is point ``names[i]``: one vertex group per point (weight 1), which
+    is how ``epipole.join_faces`` finds the shared corners."""
+    for i, n in enumerate(names):
+        obj.vertex_groups.new(name=n).add([i], 1.0, "REPLACE")
+
+
+def vertex_point_names(obj):
+    """The point name of each vertex of ``obj`` (see :func:`name_vertices`), None where a vertex
+    belongs to no group."""
+    groups = {g.index: g.name for g in obj.vertex_groups}
+    return [next((groups[g.group] for g in v.groups if g.group in groups), None) for v in obj.data.vertices]
 
 
 def selected_points(context):
@@ -257,8 +274,7 @@ class EPIPOLE_OT_delaunay_mesh(bpy.types.Operator):
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         obj = new_mesh_object(context, f"Epipole Mesh {photo.name}", X, faces, uvs)
-        for i, n in enumerate(names):
-            obj.vertex_groups.new(name=n).add([i], 1.0, "REPLACE")
+        name_vertices(obj, names)
         if image is not None:
             obj.data.materials.append(image_material(f"Epipole {photo.name}", image))
         dropped = sum(len(info[k]) for k in ("dropped_degenerate", "dropped_long", "dropped_backfacing"))
@@ -346,10 +362,88 @@ class EPIPOLE_OT_planar_face(bpy.types.Operator):
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         name = self.name.strip() or "Epipole Plane"
-        obj = new_mesh_object(context, name, vertices, [polygon], [uvs[polygon]])
+        # only the polygon's corners: selected points inside the hull would be loose vertices
+        obj = new_mesh_object(context, name, vertices[polygon], [range(len(polygon))], [uvs[polygon]])
+        name_vertices(obj, [names[i] for i in polygon])
         image, where = write_image(f"{name} {photo.name}", texture, context)
         obj.data.materials.append(image_material(image.name, image))
         self.report({"INFO"}, f"planar face of {len(polygon)} corners, texture from photo {photo.name!r} ({where})")
+        return {"FINISHED"}
+
+
+# --------------------------------------------------------------------------- join
+
+
+def plan_join_faces(context, objects):
+    """``(names, polygons, skipped)`` of one mesh over the solved points from Epipole meshes
+    (planar faces, Delaunay meshes: vertices named by point, :func:`name_vertices`). A corner is
+    shared by name, so the faces meet exactly; a polygon repeated (same corners) is kept once.
+    Raises :class:`EpipoleError`; changes nothing."""
+    ep = context.scene.epipole
+    meshes = [o for o in objects if o.type == "MESH"]
+    if not meshes:
+        raise EpipoleError("select the Epipole faces or meshes to join")
+    names, index, polygons, seen, skipped = [], {}, [], set(), []
+    for obj in meshes:
+        vnames = vertex_point_names(obj)
+        if not obj.vertex_groups or any(n is None for n in vnames):
+            skipped.append(obj.name)
+            continue
+        for poly in obj.data.polygons:
+            corner_names = [vnames[i] for i in poly.vertices]
+            unsolved = [n for n in corner_names if ep.points.get(n) is None or not ep.points[n].solved]
+            if unsolved:
+                raise EpipoleError(f"mesh {obj.name!r}: point {unsolved[0]!r} is not solved; solve again or "
+                                   "leave that mesh out")
+            key = frozenset(corner_names)
+            if key in seen:
+                continue
+            seen.add(key)
+            for n in corner_names:
+                if n not in index:
+                    index[n] = len(names)
+                    names.append(n)
+            polygons.append([index[n] for n in corner_names])
+    if not polygons:
+        raise EpipoleError("none of the selected meshes has corners named by points (make them with Planar Face or "
+                           "Delaunay Mesh)")
+    return names, polygons, skipped
+
+
+class EPIPOLE_OT_join_faces(bpy.types.Operator):
+    """Join the selected Epipole faces and meshes into one mesh over the solved points (corners shared)"""
+
+    bl_idname = "epipole.join_faces"
+    bl_label = "Join Faces"
+    bl_options = {"REGISTER", "UNDO"}
+
+    name: StringProperty(name="Name", default="Epipole Model")
+    hide_sources: bpy.props.BoolProperty(name="Hide the joined meshes", default=True)
+
+    def execute(self, context):
+        sources = list(context.selected_objects)
+        try:
+            names, polygons, skipped = plan_join_faces(context, sources)
+        except EpipoleError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        ep = context.scene.epipole
+        obj = new_mesh_object(context, self.name.strip() or "Epipole Model",
+                              [tuple(ep.points[n].xyz) for n in names], polygons)
+        name_vertices(obj, names)
+        if self.hide_sources:
+            for src in sources:
+                if src.type == "MESH" and src.name not in skipped:
+                    src.hide_set(True)
+                    src.hide_render = True
+        for src in context.selected_objects:
+            src.select_set(False)
+        obj.select_set(True)
+        context.view_layer.objects.active = obj
+        if skipped:
+            self.report({"WARNING"}, f"left out (vertices not named by points): {', '.join(skipped[:6])}")
+        self.report({"INFO"}, f"{obj.name!r}: {len(polygons)} faces over {len(names)} solved points; bake its "
+                    "texture with Bake Texture from Photos")
         return {"FINISHED"}
 
 
@@ -620,6 +714,7 @@ class EPIPOLE_OT_bake_texture(ModalJobOperator, bpy.types.Operator):
 
 # --------------------------------------------------------------------------- register
 
-classes = (EPIPOLE_OT_delaunay_mesh, EPIPOLE_OT_planar_face, EPIPOLE_OT_place_on_plane, EPIPOLE_OT_bake_texture)
+classes = (EPIPOLE_OT_delaunay_mesh, EPIPOLE_OT_planar_face, EPIPOLE_OT_join_faces, EPIPOLE_OT_place_on_plane,
+           EPIPOLE_OT_bake_texture)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

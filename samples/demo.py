@@ -11,9 +11,10 @@ Steps, each through the add-on's own operators and bridge, as an artist's clicks
 2. build one planar face per wall, roof slope and box side listed in ``faces.json`` (the artist's
    "these points are one plane": select their empties, ``epipole.planar_face``, notes 3.3), each
    textured by rectifying the photo that sees it most squarely (kept in a hidden collection);
-3. make the model: one mesh of those faces over the solved points, and bake its texture from
-   every solved photo with visibility against the whole model (``epipole.bake_texture``, notes
-   3.2; the mesh has no UVs, so the bake unwraps it, one chart per face);
+3. join the faces into the model, one mesh over the solved points with the corners shared
+   (``epipole.join_faces``), and bake its texture from every solved photo with visibility
+   against the whole model (``epipole.bake_texture``, notes 3.2; the mesh has no UVs, so the bake
+   unwraps it, one chart per face);
 4. also a Delaunay mesh of the marks of the photo that marks most points (``epipole.delaunay_mesh``,
    notes 3.1), kept in a hidden collection beside the rectified faces, for comparison;
 5. save ``demo.blend`` (textures as PNGs beside it) and render ``preview.png`` with Cycles from a
@@ -115,19 +116,12 @@ def build_faces(ep, faces, texture_size):
     return objects
 
 
-def model_mesh(ep, faces, name):
-    """One mesh of the faces over the solved points, corners shared by name (watertight, unlike
-    the separate rectified faces, whose corners are each projected onto their own plane). No
-    UVs: the bake unwraps it with one chart per face."""
-    names = sorted({n for face in faces for n in face["points"]})
-    index = {n: i for i, n in enumerate(names)}
-    mesh = bpy.data.meshes.new(name)
-    mesh.from_pydata([tuple(ep.points[n].xyz) for n in names], [],
-                     [[index[n] for n in face["points"]] for face in faces])
-    mesh.update()
-    obj = bpy.data.objects.new(name, mesh)
-    bpy.context.scene.collection.objects.link(obj)
-    return obj
+def join_faces(face_objects, name):
+    """``epipole.join_faces`` of the faces: one mesh over the solved points, corners shared. It has
+    no UVs: the bake unwraps it with one chart per face."""
+    select_only(face_objects)
+    call(bpy.ops.epipole.join_faces, name=name)
+    return bpy.data.objects[name]
 
 
 def look_at(location, target):
@@ -280,13 +274,12 @@ def run(args):
         if not face_objects:
             say("error: no face has all its corners solved")
             return 1
+        model = join_faces(face_objects, "Model")
         parts = hidden_collection(context.scene)
         for obj in face_objects:
             move_to(obj, parts)
         say(f"built {len(face_objects)} planar faces with rectified textures, in the hidden collection "
-            f"'{HIDDEN_COLLECTION}' ({time.perf_counter() - t1:.1f} s)")
-        model = model_mesh(ep, [f for f in faces if all(ep.points.get(n) and ep.points[n].solved
-                                                         for n in f["points"])], "Model")
+            f"'{HIDDEN_COLLECTION}', and joined them into 'Model' ({time.perf_counter() - t1:.1f} s)")
 
         t1 = time.perf_counter()
         select_only([model])

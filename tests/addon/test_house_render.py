@@ -66,14 +66,17 @@ def house(bpy, dev_addon, tmp_path_factory):
     solved = np.array([ep.points[n].xyz[:] for n in names])
     true_xyz = np.array([truth["points"][n] for n in names])
     s, R, t = fit_similarity(solved, true_xyz)
-    model = demo.model_mesh(ep, faces, "Model")
+    face_objects = demo.build_faces(ep, faces, 32)
+    model = demo.join_faces(face_objects, "Model")
+    for obj in face_objects:
+        bpy.data.objects.remove(obj)
     demo.select_only([model])
     assert bpy.ops.epipole.bake_texture(size=TEXTURE, mode="blend") == {"FINISHED"}
     images = {f: png.read_png(str(SAMPLE / "textures" / f)) for f in {face["texture"] for face in faces}}
     true_faces = {f["name"]: f for f in model_module.faces()}
-    yield dict(bpy=bpy, ep=ep, result=result, faces=faces, true_faces=true_faces, model=model, to_true=(s, R, t),
-               demo=demo,
-               house_model=model_module, images=images, truth=truth, out=out)
+    yield dict(bpy=bpy, ep=ep, result=result, surfaces=addon_module("surfaces"), faces=faces, true_faces=true_faces,
+               model=model, to_true=(s, R, t), demo=demo, house_model=model_module, images=images, truth=truth,
+               out=out)
     bpy.ops.wm.read_homefile(use_empty=True)
 
 
@@ -116,7 +119,11 @@ def _texel_truth(house, supersample=4):
     offsets = (np.stack(np.meshgrid(np.arange(supersample), np.arange(supersample)), -1).reshape(-1, 2)
                + 0.5) / supersample - 0.5
     baked, truth = [], []
-    for face, poly in zip(faces, mesh.polygons, strict=True):
+    names = house["surfaces"].vertex_point_names(model)
+    by_corners = {frozenset(f["points"]): f for f in faces}
+    assert len(mesh.polygons) == len(faces)
+    for poly in mesh.polygons:
+        face = by_corners[frozenset(names[i] for i in poly.vertices)]
         uv = loop_uv[poly.loop_start:poly.loop_start + poly.loop_total]
         X = V[list(poly.vertices)]
         A, *_ = np.linalg.lstsq(np.column_stack([uv, np.ones(len(uv))]), X, rcond=None)

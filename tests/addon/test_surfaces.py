@@ -408,3 +408,40 @@ def test_undo_after_a_surface_operator_restores_the_scene(solved, tmp_path, op):
     ep = bpy.context.scene.epipole
     assert (census(bpy), len(bpy.data.images), len(bpy.data.materials), ep.points["p00"].solved,
             ep.points.get("q") and ep.points["q"].solved) == before
+
+
+def test_join_faces_shares_corners_by_point_and_refuses_unnamed_meshes(solved):
+    bpy = solved[0]
+    ep = bpy.context.scene.epipole
+    empties = {p.name: p.empty for p in ep.points}
+    faces = []
+    for k, corners in enumerate((["p00", "p01", "p02", "p03"], ["p02", "p03", "p04"])):
+        for obj in bpy.context.view_layer.objects:
+            obj.select_set(obj in [empties[n] for n in corners])
+        assert bpy.ops.epipole.planar_face(size=16, name=f"face{k}") == {"FINISHED"}
+        faces.append(bpy.data.objects[f"face{k}"])
+        assert len(faces[-1].data.vertices) == len(faces[-1].data.polygons[0].vertices)  # no loose vertices
+    surfaces = addon_module("surfaces")
+    for obj in bpy.context.view_layer.objects:
+        obj.select_set(obj in faces)
+    assert bpy.ops.epipole.join_faces(name="joined") == {"FINISHED"}
+    joined = bpy.data.objects["joined"]
+    names = surfaces.vertex_point_names(joined)
+    assert sorted(names) == ["p00", "p01", "p02", "p03", "p04"]  # p02, p03 shared
+    V = np.array([v.co[:] for v in joined.data.vertices])
+    assert np.allclose(V, [ep.points[n].xyz[:] for n in names], atol=1e-6)
+    polys = [frozenset(names[i] for i in p.vertices) for p in joined.data.polygons]
+    assert polys == [frozenset(["p00", "p01", "p02", "p03"]), frozenset(["p02", "p03", "p04"])]
+    # each face keeps the side it faced (towards the photos marking it)
+    for src, poly in zip(faces, joined.data.polygons, strict=True):
+        assert np.dot(src.data.polygons[0].normal, poly.normal) > 0.9
+        assert src.hide_get() and src.hide_render
+    # a mesh whose vertices are not points cannot be joined
+    bpy.ops.mesh.primitive_cube_add()
+    cube = bpy.context.active_object
+    for obj in bpy.context.view_layer.objects:
+        obj.select_set(obj is cube)
+    before = census(bpy)
+    with pytest.raises(RuntimeError, match="none of the selected meshes has corners named by points"):
+        bpy.ops.epipole.join_faces()
+    assert census(bpy) == before
