@@ -47,3 +47,17 @@ def disable_addon(module_name):
     addon_utils.disable(module_name, default_set=True, handle_error=errors.append)
     if errors:
         pytest.fail(f"disabling {module_name} failed: {errors!r}", pytrace=False)
+
+
+def run_sample_script(script, tmp_path, *args):
+    """Run ``samples/<script>`` with this venv's Python, a Blender user folder of its own under
+    ``tmp_path`` and ``tmp_path`` as the working directory; returns the CompletedProcess."""
+    import os
+    import subprocess
+    import sys
+
+    user = tmp_path / "blender-user"
+    user.mkdir(exist_ok=True)
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(user), "PYTHONDONTWRITEBYTECODE": "1"}
+    return subprocess.run([sys.executable, str(REPO_ROOT / "samples" / script), *map(str, args)],
+                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=SUBPROCESS_TIMEOUT_S)

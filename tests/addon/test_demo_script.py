@@ -2,22 +2,14 @@
 
 import os
 import re
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from addon_helpers import REPO_ROOT, SUBPROCESS_TIMEOUT_S
-
-SCRIPT = REPO_ROOT / "samples" / "demo.py"
+from addon_helpers import run_sample_script
 
 
 def run_demo(tmp_path, *args):
-    user = tmp_path / "blender-user"
-    user.mkdir(exist_ok=True)
-    env = {**os.environ, "BLENDER_USER_RESOURCES": str(user), "PYTHONDONTWRITEBYTECODE": "1"}
-    return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True,
-                          env=env, cwd=tmp_path, timeout=SUBPROCESS_TIMEOUT_S)
+    return run_sample_script("demo.py", tmp_path, *args)
 
 
 @pytest.fixture

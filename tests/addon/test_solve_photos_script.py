@@ -2,24 +2,16 @@
 
 import json
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
-from addon_helpers import REPO_ROOT, SUBPROCESS_TIMEOUT_S
+from addon_helpers import run_sample_script
 from epipole_helpers import blender_pixels
 from test_bridge import PHOTOS, synthetic
 
-SCRIPT = REPO_ROOT / "samples" / "solve_photos.py"
-
 
 def run_script(tmp_path, *args):
-    user = tmp_path / "blender-user"
-    user.mkdir(exist_ok=True)
-    env = {**os.environ, "BLENDER_USER_RESOURCES": str(user), "PYTHONDONTWRITEBYTECODE": "1"}
-    return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True,
-                          env=env, cwd=tmp_path, timeout=SUBPROCESS_TIMEOUT_S)
+    return run_sample_script("solve_photos.py", tmp_path, *args)
 
 
 @pytest.fixture
