@@ -31,7 +31,10 @@ photo's camera rotation in Blender's world is ``R_j G^T``.
 
 Errors (fewer than 2 photos, photos without enough shared marks, a missing photo file, a
 solver failure) are reported naming the photo, and nothing in the scene changes: everything is
-computed before the first write.
+computed before the first write. The work is split as for the solve and the bake
+(``addon/jobs.py``): :func:`gather_panorama` reads Blender's data on the main thread,
+:func:`solve_and_render_panorama` is NumPy only (in a worker thread from the UI, with progress and
+Esc to cancel; in the calling thread headless), :func:`apply_panorama` writes the result.
 """
 
 import os
@@ -41,6 +44,7 @@ import numpy as np
 from mathutils import Matrix
 
 from .errors import EpipoleError
+from .jobs import ModalJobOperator, WorkerJob
 
 IMAGE_NAME = "Epipole Panorama"
 WORLD_NAME = "Epipole Panorama World"
@@ -149,14 +153,14 @@ def output_projection(solution, settings, frame):
     return proj
 
 
-def compute_panorama(context, progress=None):
-    """Solve and render the rotating set without changing the scene.
+def gather_panorama(context):
+    """Everything the panorama needs from Blender, read on the main thread: a dict of plain data
+    (photo names, the rotating set's marks, the photos' pixels, sensor widths, the settings'
+    values). Raises :class:`EpipoleError`; changes nothing."""
+    from types import SimpleNamespace
 
-    Returns a dict: ``photos`` (the set), ``solution`` (``PanoramaSolution``), ``frame``,
-    ``G`` (:func:`blender_from_solver_world`), ``projection``, ``image (H, W, 3)``,
-    ``coverage (H, W)``, ``gains``, ``camera_settings`` (one ``blender_camera_settings`` dict
-    per photo). Raises :class:`EpipoleError` or ``solver.SolverError``.
-    """
+    from .bridge import read_photo_pixels
+
     scene = context.scene
     settings = scene.epipole.panorama
     photos = panorama_photos(scene)
@@ -174,35 +178,57 @@ def compute_panorama(context, progress=None):
         path = bpy.path.abspath(photo.filepath) if photo.filepath else ""
         if not path or not os.path.isfile(path):
             raise EpipoleError(f"photo {photo.name!r}: its file {path!r} is missing; find it or remove the photo")
+    sensors = []
+    for photo in photos:
+        group = scene.epipole.groups.get(photo.group)
+        sensors.append(group.sensor_width_mm if group is not None else 36.0)
+    return {
+        "photo_names": [p.name for p in photos],
+        "marks": rotating_set_from_photos(scene, photos),
+        "images": [read_photo_pixels(p) for p in photos],
+        "sensors": sensors,
+        "settings": SimpleNamespace(projection=settings.projection, width=settings.width, height=settings.height,
+                                    exposure=settings.exposure, blend=settings.blend),
+    }
+
+
+def solve_and_render_panorama(plan, progress=None, cancel=None):
+    """Solve the rotating set of :func:`gather_panorama`'s ``plan`` and render it: NumPy/SciPy
+    only, safe in a worker thread. Returns a dict: ``photo_names``, ``solution``
+    (``PanoramaSolution``), ``frame``, ``G`` (:func:`blender_from_solver_world`), ``projection``,
+    ``image (H, W, 3)``, ``coverage (H, W)``, ``gains``, ``camera_settings`` (one
+    ``blender_camera_settings`` dict per photo). Raises ``solver.SolverError`` (``Cancelled``)."""
     report = progress or (lambda f, m="": None)
     solver = _solver()
     pr = _solver_module("panorama_render")
     bc = _solver_module("blender_camera")
-    rs = rotating_set_from_photos(scene, photos)
+    settings = plan["settings"]
     sol = _solver_module("panorama").solve_rotations(
-        marks=rs, progress=lambda f, m="": report(0.5 * f, m))
+        marks=plan["marks"], progress=lambda f, m="": report(0.5 * f, m), cancel=cancel)
     frame = pr.level_frame(sol)
     if settings.projection == "PLANAR":  # the extended plane must face the middle of the set
         frame = centred_frame(sol, frame)
     G = blender_from_solver_world(frame)
     projection = output_projection(sol, settings, frame)
-    from .bridge import read_photo_pixels
-
-    images = [read_photo_pixels(p) for p in photos]
-    report(0.6, "photos read")
+    images = plan["images"]
     gains = pr.exposure_gains(images, sol, frame=frame) if settings.exposure else None
+    report(0.6, "exposure")
     image, coverage = pr.render_panorama(images, sol, projection, frame=frame, blend=settings.blend.lower(),
-                                         gains=gains)
+                                         gains=gains, progress=lambda f, m="": report(0.6 + 0.35 * f, m),
+                                         cancel=cancel)
     report(0.95, "panorama rendered")
     cams = []
-    for j, photo in enumerate(photos):
+    for j, sensor in enumerate(plan["sensors"]):
         cam = solver.Camera(sol.K(j), sol.rotations[j] @ G.T, np.zeros(3), (), int(sol.sizes[j, 0]),
                             int(sol.sizes[j, 1]))
-        group = scene.epipole.groups.get(photo.group)
-        sensor = group.sensor_width_mm if group is not None else 36.0
         cams.append(bc.blender_camera_settings(cam, sensor_width=sensor))
-    return {"photos": photos, "solution": sol, "frame": frame, "G": G, "projection": projection, "image": image,
-            "coverage": coverage, "gains": gains, "camera_settings": cams}
+    return {"photo_names": plan["photo_names"], "solution": sol, "frame": frame, "G": G, "projection": projection,
+            "image": image, "coverage": coverage, "gains": gains, "camera_settings": cams}
+
+
+def compute_panorama(context, progress=None, cancel=None):
+    """:func:`gather_panorama` then :func:`solve_and_render_panorama`, without changing the scene."""
+    return solve_and_render_panorama(gather_panorama(context), progress=progress, cancel=cancel)
 
 
 def photo_marks_count(photo):
@@ -316,7 +342,7 @@ def not_pure_rotation(solution):
 # --------------------------------------------------------------------------- operator
 
 
-class EPIPOLE_OT_build_panorama(bpy.types.Operator):
+class EPIPOLE_OT_build_panorama(ModalJobOperator, bpy.types.Operator):
     """Solve the rotating set's photos as a camera turning about one centre, write the panorama
     image and place the photo cameras at that centre"""
 
@@ -324,9 +350,10 @@ class EPIPOLE_OT_build_panorama(bpy.types.Operator):
     bl_label = "Build Panorama"
     bl_options = {"REGISTER", "UNDO"}
 
+    job_verb = "building the panorama"
+
     def execute(self, context):
         solver = _solver()
-        settings = context.scene.epipole.panorama
         wm = context.window_manager
         wm.progress_begin(0, 1000)
         try:
@@ -339,31 +366,59 @@ class EPIPOLE_OT_build_panorama(bpy.types.Operator):
             return {"CANCELLED"}
         finally:
             wm.progress_end()
-        sol = result["solution"]
+        return apply_panorama(self, context, result)
+
+    # ---- modal path (UI only): solve and render in a worker thread, Esc cancels
+
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
         try:
-            image, path = write_image(result["image"], result["coverage"], settings)
-        except (RuntimeError, OSError) as exc:
-            self.report({"ERROR"}, f"the panorama image cannot be written: {exc}")
+            plan = gather_panorama(context)
+        except EpipoleError as exc:
+            self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        place_cameras(context, result["photos"], result["camera_settings"], sol)
-        store_result(settings, sol, image)
-        if settings.set_world:
-            if settings.projection == "EQUIRECTANGULAR":
-                set_world_background(context.scene, image)
-            else:
-                self.report({"WARNING"}, "only an equirectangular panorama can be the World background; "
-                                         "the World was left as it was")
-        if not_pure_rotation(sol):
-            pair = (f" (worst pair {sol.photo_names[sol.worst_pair[0]]!r} - {sol.photo_names[sol.worst_pair[1]]!r}: "
-                    f"{sol.pair_rms[sol.worst_pair]:.3g} px)") if sol.worst_pair else ""
-            self.report({"WARNING"}, f"the set is not a pure rotation: residual {sol.rms:.3g} px RMS{pair}; "
-                                     "the camera moved between photos (parallax) or marks are wrong")
-        for w in sol.warnings:
-            self.report({"WARNING"}, str(w))
-        where = path if path else "packed in the .blend"
-        self.report({"INFO"}, f"panorama of {len(result['photos'])} photos, {image.size[0]} x {image.size[1]} "
-                              f"({where}); residual {sol.rms:.3f} px RMS, focal {np.median(sol.focals):.1f} px")
-        return {"FINISHED"}
+        return self.run_modal(context, WorkerJob(lambda progress, cancel: solve_and_render_panorama(
+            plan, progress, cancel), name="epipole-panorama"))
+
+    def job_finished(self, context, job):
+        return job.failed(self, "panorama") or apply_panorama(self, context, job.result)
+
+
+def apply_panorama(op, context, result):
+    """Write the image, place the cameras, store the result and report (main thread)."""
+    settings = context.scene.epipole.panorama
+    ep = context.scene.epipole
+    photos = [ep.photos.get(n) for n in result["photo_names"]]
+    missing = [n for n, p in zip(result["photo_names"], photos, strict=True) if p is None]
+    if missing:
+        op.report({"ERROR"}, f"photo {missing[0]!r} was removed while the panorama was built; nothing changed")
+        return {"CANCELLED"}
+    sol = result["solution"]
+    try:
+        image, path = write_image(result["image"], result["coverage"], settings)
+    except (RuntimeError, OSError) as exc:
+        op.report({"ERROR"}, f"the panorama image cannot be written: {exc}")
+        return {"CANCELLED"}
+    place_cameras(context, photos, result["camera_settings"], sol)
+    store_result(settings, sol, image)
+    if settings.set_world:
+        if settings.projection == "EQUIRECTANGULAR":
+            set_world_background(context.scene, image)
+        else:
+            op.report({"WARNING"}, "only an equirectangular panorama can be the World background; "
+                                   "the World was left as it was")
+    if not_pure_rotation(sol):
+        pair = (f" (worst pair {sol.photo_names[sol.worst_pair[0]]!r} - {sol.photo_names[sol.worst_pair[1]]!r}: "
+                f"{sol.pair_rms[sol.worst_pair]:.3g} px)") if sol.worst_pair else ""
+        op.report({"WARNING"}, f"the set is not a pure rotation: residual {sol.rms:.3g} px RMS{pair}; "
+                               "the camera moved between photos (parallax) or marks are wrong")
+    for w in sol.warnings:
+        op.report({"WARNING"}, str(w))
+    where = path if path else "packed in the .blend"
+    op.report({"INFO"}, f"panorama of {len(photos)} photos, {image.size[0]} x {image.size[1]} "
+                        f"({where}); residual {sol.rms:.3f} px RMS, focal {np.median(sol.focals):.1f} px")
+    return {"FINISHED"}
 
 
 classes = (EPIPOLE_OT_build_panorama,)

@@ -36,12 +36,13 @@ mean intensity of photo ``i`` over its overlap with ``j`` (``N_ij`` samples) on 
 resolution render; a linear M x M system.
 """
 
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .errors import InvalidInput
+from .errors import Cancelled, InvalidInput
 
 KINDS = ("planar", "cylindrical", "equirectangular")
 _FOOTPRINT_STEP = 16
@@ -473,7 +474,7 @@ def prefilter_factors(solution, projection):
 
 
 def render_panorama(images, solution, projection, *, frame=None, blend="feather", gains=None, tile=512,
-                    workers=1, out=None, prefilter=True):
+                    workers=1, out=None, prefilter=True, progress=None, cancel=None):
     """Render the panorama: ``(image (H, W, C) float32, coverage (H, W) bool)``.
 
     ``images`` one ``(H_j, W_j, C)`` array per solved photo (float in [0, 1], or uint8 /
@@ -488,6 +489,8 @@ def render_panorama(images, solution, projection, *, frame=None, blend="feather"
     coverage False. ``prefilter`` (default True): photos with 2 or more pixels per output pixel
     are first box-reduced by that integer factor (:func:`prefilter_factors`, :func:`box_reduce`)
     - a one-level mipmap against aliasing; the reduced copies take ``1 / q^2`` of the memory.
+    ``progress(fraction, message)`` after each tile and ``cancel() -> bool`` before each (raises
+    :class:`Cancelled`), both on the calling thread.
     """
     if blend not in ("feather", "average"):
         raise InvalidInput(f"render_panorama: blend must be 'feather' or 'average', got {blend!r}")
@@ -523,13 +526,25 @@ def render_panorama(images, solution, projection, *, frame=None, blend="feather"
         imgs = list(mapper(lambda jq: imgs[jq[0]] if jq[1] == 1 else box_reduce(imgs[jq[0]], jq[1]), enumerate(q)))
         footprint = _footprints(view, projection, F)
 
-        def run(job):
-            _render_tile(imgs, view, projection, F, gains, blend, footprint, _FOOTPRINT_STEP, *job, out, coverage)
+        stop = threading.Event()
 
-        list(mapper(run, jobs))
+        def run(job):
+            if not stop.is_set():  # cancelled: the workers' remaining tiles do nothing
+                _render_tile(imgs, view, projection, F, gains, blend, footprint, _FOOTPRINT_STEP, *job, out, coverage)
+
+        done = mapper(run, jobs)
+        try:
+            for k in range(len(jobs)):
+                if cancel is not None and cancel():
+                    raise Cancelled(f"render_panorama: cancelled by the caller after {k} of {len(jobs)} tiles")
+                next(done)
+                if progress is not None:
+                    progress((k + 1) / len(jobs), f"tile {k + 1}/{len(jobs)}")
+        finally:
+            stop.set()
     finally:
         if pool is not None:
-            pool.shutdown()
+            pool.shutdown(wait=True, cancel_futures=True)
     return out, coverage
 
 

@@ -122,3 +122,14 @@ def contract_pose_from_blender_matrix(M):
     M = np.array(M, dtype=float)
     R = np.diag([1.0, -1.0, -1.0]) @ M[:3, :3].T
     return R, -R @ M[:3, 3]
+
+
+class Reports:
+    """Stands in for an operator's ``report`` when a test applies a job's result itself:
+    ``reports`` is the list of ``(kind, message)``."""
+
+    def __init__(self):
+        self.reports = []
+
+    def report(self, kind, message):
+        self.reports.append((set(kind).pop(), message))

@@ -14,7 +14,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from epipole_helpers import addon_module, blender_pixels, census
+from epipole_helpers import Reports, addon_module, blender_pixels, census
 
 from solver.blender_camera import solver_rotation_from_blender
 from solver.so3 import rotation_angle_deg
@@ -376,3 +376,36 @@ def test_exposure_compensation_evens_out_photo_gains(fresh, tmp_path):
     print(f"exposure: PSNR without {scores[False]:.2f} dB, with {scores[True]:.2f} dB")
     # +-10 % gains leave ~31 dB; compensated, only resampling and 8 bits remain (~50 dB)
     assert scores[True] > 45.0 and scores[True] > scores[False] + 10.0, scores
+
+
+def test_panorama_job_of_the_modal_path_runs_in_a_thread_and_cancels(fresh, tmp_path):
+    bpy = fresh
+    photos_dir = tmp_path / "photos"
+    photos_dir.mkdir()
+    build_ring(bpy, photos_dir)
+    ep = bpy.context.scene.epipole
+    ep.panorama.projection, ep.panorama.width, ep.panorama.height = "EQUIRECTANGULAR", 256, 0
+    panorama, jobs = addon_module("panorama"), addon_module("jobs")
+    plan = panorama.gather_panorama(bpy.context)
+    before = scene_state(bpy)
+
+    def start(cancel_early):
+        job = jobs.WorkerJob(lambda progress, cancel: panorama.solve_and_render_panorama(plan, progress, cancel))
+        if cancel_early:
+            job.cancel()
+        job.start()
+        job.wait(120)
+        return job
+
+    job = start(cancel_early=True)
+    op = Reports()
+    assert job.failed(op, "panorama") == {"CANCELLED"}
+    assert op.reports == [("WARNING", "panorama cancelled; the scene is unchanged")]
+    assert scene_state(bpy) == before
+    job = start(cancel_early=False)
+    assert not job.running and job.error is None and job.fraction > 0.9
+    assert scene_state(bpy) == before  # the worker changed nothing
+    op = Reports()
+    assert panorama.apply_panorama(op, bpy.context, job.result) == {"FINISHED"}
+    assert ep.panorama.solved and ep.panorama.image is not None
+    assert any(kind == "INFO" and "panorama of" in msg for kind, msg in op.reports)

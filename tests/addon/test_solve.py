@@ -5,7 +5,7 @@ import os
 
 import numpy as np
 import pytest
-from epipole_helpers import addon_module, blender_pixels, census, write_image
+from epipole_helpers import Reports, addon_module, blender_pixels, census, write_image
 from solve_helpers import PHOTOS, build_scene, solved_xyz, start_undo, true_scene
 
 MARK_TOL_PX = 0.5  # the issue's bound; noiseless marks are met to ~1e-3 px (float32 in Blender)
@@ -264,16 +264,6 @@ def test_panels_draw_rms_worst_marks_and_warnings(fresh, tmp_path):
     assert len(worst) == 5 and all(" on " in t and t.endswith("px") for t in worst)
 
 
-class _Reports:
-    """Stands in for an operator: collects ``report`` calls."""
-
-    def __init__(self):
-        self.reports = []
-
-    def report(self, kind, message):
-        self.reports.append((set(kind).pop(), message))
-
-
 def test_solve_job_of_the_modal_path_runs_in_a_thread_and_applies_on_finish(fresh, tmp_path):
     bpy = fresh
     _, _, _, marks = build_scene(bpy, tmp_path, photos=PHOTOS[:3])
@@ -283,7 +273,7 @@ def test_solve_job_of_the_modal_path_runs_in_a_thread_and_applies_on_finish(fres
     job.wait(120)
     assert not job.running and job.error is None and job.fraction > 0.5
     assert not bpy.context.scene.epipole.solved  # the worker changed nothing in the scene
-    op = _Reports()
+    op = Reports()
     assert job.finish(op, bpy.context) == {"FINISHED"}
     assert any(kind == "INFO" and "solved 3/3 photos" in msg for kind, msg in op.reports)
     # Every warning of the solve is reported and kept for the panel.
@@ -301,7 +291,7 @@ def test_cancelled_solve_job_leaves_the_scene_unchanged(fresh, tmp_path):
     job.cancel()  # Esc: the solver stops at its first check
     job.start()
     job.wait(120)
-    op = _Reports()
+    op = Reports()
     assert job.finish(op, bpy.context) == {"CANCELLED"}
     assert op.reports == [("WARNING", "solve cancelled; the scene is unchanged")]
     assert state(bpy) == before

@@ -5,7 +5,7 @@ import os
 
 import numpy as np
 import pytest
-from epipole_helpers import addon_module, census
+from epipole_helpers import Reports, addon_module, census
 from solve_helpers import PHOTOS, build_scene
 
 # The wall of the bake test, in true world coordinates: X = C0 + a EU + b EV, (a, b) in [0, 1].
@@ -353,7 +353,7 @@ def test_bake_job_of_the_modal_path_runs_in_a_thread_and_cancels(solved, tmp_pat
     job.cancel()
     job.start()
     job.wait(60)
-    op = _Reports()
+    op = Reports()
     assert job.failed(op, "bake") == {"CANCELLED"}
     assert op.reports == [("WARNING", "bake cancelled; the scene is unchanged")]
     assert (census(bpy), len(bpy.data.images), obj.data.uv_layers.active) == before
@@ -363,19 +363,11 @@ def test_bake_job_of_the_modal_path_runs_in_a_thread_and_cancels(solved, tmp_pat
     job.wait(60)
     assert not job.running and job.error is None and job.fraction == 1.0
     assert obj.data.uv_layers.active is None  # the worker changed nothing in the scene
-    op = _Reports()
+    op = Reports()
     assert job.failed(op, "bake") is None
     assert surfaces.apply_bake(op, bpy.context, plan, job.result) == {"FINISHED"}
     assert obj.data.uv_layers.active is not None and obj["epipole_unseen_faces"] == 0
     assert any(kind == "INFO" and "baked 64 x 64 from 5 photos" in msg for kind, msg in op.reports)
-
-
-class _Reports:
-    def __init__(self):
-        self.reports = []
-
-    def report(self, kind, message):
-        self.reports.append((set(kind).pop(), message))
 
 
 @pytest.mark.parametrize("op", ["delaunay_mesh", "planar_face", "bake_texture", "place_on_plane"])

@@ -20,7 +20,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from panorama_scene import pattern, render_photo, ring_scene
 
-from solver.errors import InvalidInput
+from solver.errors import Cancelled, InvalidInput
 from solver.panorama import solve_rotations
 from solver.so3 import rotation_from_vector
 from solver.panorama_render import (
@@ -147,6 +147,22 @@ def test_tiles_threads_and_uint8_agree(stitched):
     np.testing.assert_array_equal(ca, cc)
     # quantising to 8 bits (0.5 / 255), then rounding the prefilter's block means (0.5 / 255)
     assert np.abs(a - c).max() <= 1.0 / 255 + 1e-6
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_render_reports_progress_and_cancels(stitched, workers):
+    scene, sol, images, frame = stitched
+    proj = equirectangular(256)
+    calls = []
+    a, _ = render_panorama(images, sol, proj, frame=frame, tile=64, workers=workers,
+                           progress=lambda f, m: calls.append(f))
+    b, _ = render_panorama(images, sol, proj, frame=frame, tile=64)
+    np.testing.assert_array_equal(a, b)
+    assert len(calls) == 8 and calls[-1] == 1.0 and calls == sorted(calls)  # 4 x 2 tiles
+    seen = []
+    with pytest.raises(Cancelled, match="after 3 of 8 tiles"):
+        render_panorama(images, sol, proj, frame=frame, tile=64, workers=workers,
+                        progress=lambda f, m: seen.append(f), cancel=lambda: len(seen) >= 3)
 
 
 def test_feathering_hides_an_exposure_step(stitched):
