@@ -7,7 +7,8 @@ scene is touched, so an error, reported naming the photo or point, leaves the sc
   selected solved points; selection = selected point empties, else all solved points) are
   triangulated in the image (``solver.mesh.delaunay_mesh``, 3.1.1), lifted to the solved
   points, and made a mesh in the Epipole collection with UVs projected from that photo
-  (``solver.mesh.projected_uvs``) and the photo as its texture.
+  (``solver.mesh.projected_uvs``) and the photo as its texture. Edges the artist lists, or draws
+  on the active Epipole mesh as loose edges, are kept (``delaunay_2d_cdt``).
 * ``epipole.planar_face``: 3+ selected solved points -> least-squares plane, one polygon
   (``planar_polygon``, 3.3) facing the photos that mark it, UVs in the plane frame and a
   rectified texture from the photo that marks most of the corners and sees the plane most
@@ -235,6 +236,18 @@ def build_delaunay(context, photo_name="", edges=(), min_angle_deg=1.0, max_edge
     return photo, X, faces, uvs, names, info
 
 
+def drawn_edges(obj):
+    """Point-name pairs of the loose edges (in no face) of an Epipole mesh: the edges an artist drew
+    on a Delaunay mesh in Edit Mode (two vertices selected, F) to keep in the next one."""
+    if obj is None or obj.type != "MESH" or not obj.vertex_groups:
+        return []
+    if obj.mode == "EDIT":
+        obj.update_from_editmode()
+    names = vertex_point_names(obj)
+    pairs = (tuple(e.vertices) for e in obj.data.edges if e.is_loose)
+    return [(names[a], names[b]) for a, b in pairs if names[a] and names[b]]
+
+
 def _parse_edges(text):
     """``"a-b, c-d"`` -> ``[("a", "b"), ("c", "d")]``."""
     out = []
@@ -258,6 +271,9 @@ class EPIPOLE_OT_delaunay_mesh(bpy.types.Operator):
     photo: StringProperty(name="Photo", description="Photo whose marks are triangulated (empty = the one "
                           "marking most of the selected points)")
     edges: StringProperty(name="Edges", description="Edges to keep, as point-point pairs separated by commas")
+    use_drawn_edges: bpy.props.BoolProperty(
+        name="Keep drawn edges", default=True,
+        description="Also keep the loose edges drawn on the active Epipole mesh (Edit Mode: two vertices, F)")
     min_angle_deg: bpy.props.FloatProperty(name="Min angle", default=1.0, min=0.0, max=30.0,
                                            description="Drop triangles whose smallest 3D angle is below this")
     max_edge_ratio: bpy.props.FloatProperty(
@@ -266,8 +282,11 @@ class EPIPOLE_OT_delaunay_mesh(bpy.types.Operator):
 
     def execute(self, context):
         try:
+            edges = _parse_edges(self.edges)
+            drawn = drawn_edges(context.active_object) if self.use_drawn_edges else []
+            edges += [e for e in drawn if e not in edges and e[::-1] not in edges]
             photo, X, faces, uvs, names, info = build_delaunay(
-                context, self.photo, _parse_edges(self.edges), self.min_angle_deg, self.max_edge_ratio)
+                context, self.photo, edges, self.min_angle_deg, self.max_edge_ratio)
             image = bpy.data.images.load(bpy.path.abspath(photo.filepath), check_existing=True) \
                 if os.path.isfile(bpy.path.abspath(photo.filepath)) else None
         except EpipoleError as exc:
@@ -279,7 +298,8 @@ class EPIPOLE_OT_delaunay_mesh(bpy.types.Operator):
             obj.data.materials.append(image_material(f"Epipole {photo.name}", image))
         dropped = sum(len(info[k]) for k in ("dropped_degenerate", "dropped_long", "dropped_backfacing"))
         self.report({"INFO"}, f"mesh from photo {photo.name!r}: {len(X)} vertices, {len(faces)} triangles"
-                    + (f", {dropped} dropped" if dropped else ""))
+                    + (f", {dropped} dropped" if dropped else "")
+                    + (f", {len(edges)} edges kept" if edges else ""))
         return {"FINISHED"}
 
 

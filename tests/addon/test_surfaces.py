@@ -437,3 +437,25 @@ def test_join_faces_shares_corners_by_point_and_refuses_unnamed_meshes(solved):
     with pytest.raises(RuntimeError, match="none of the selected meshes has corners named by points"):
         bpy.ops.epipole.join_faces()
     assert census(bpy) == before
+
+
+def test_delaunay_mesh_keeps_edges_drawn_on_the_active_mesh(solved):
+    bpy = solved[0]
+    assert bpy.ops.epipole.delaunay_mesh(photo="a.png", min_angle_deg=0.0) == {"FINISHED"}
+    first = bpy.data.objects["Epipole Mesh a.png"]
+    plain = _named_edges(first)
+    names = addon_module("surfaces").vertex_point_names(first)
+    a, b = next((i, j) for i in range(len(names)) for j in range(i + 1, len(names))
+                if frozenset((names[i], names[j])) not in plain)
+    # the artist draws an edge between two vertices (a loose edge, in no face) ...
+    mesh = first.data
+    mesh.edges.add(1)
+    mesh.edges[-1].vertices = (a, b)
+    mesh.update()
+    assert mesh.edges[-1].is_loose
+    bpy.context.view_layer.objects.active = first
+    # ... and the next mesh keeps it; without the option it does not
+    assert bpy.ops.epipole.delaunay_mesh(photo="a.png", min_angle_deg=0.0) == {"FINISHED"}
+    assert frozenset((names[a], names[b])) in _named_edges(bpy.data.objects["Epipole Mesh a.png.001"])
+    assert bpy.ops.epipole.delaunay_mesh(photo="a.png", min_angle_deg=0.0, use_drawn_edges=False) == {"FINISHED"}
+    assert _named_edges(bpy.data.objects["Epipole Mesh a.png.002"]) == plain
