@@ -146,9 +146,12 @@ def essential_5point_batch(y1, y2, imag_tol=1e-6, polish=True):
     h1 = np.concatenate([y1, np.ones((B, 5, 1))], axis=2)
     h2 = np.concatenate([y2, np.ones((B, 5, 1))], axis=2)
     A = (h2[:, :, :, None] * h1[:, :, None, :]).reshape(B, 5, 9)
-    _, s, vt = np.linalg.svd(A, full_matrices=True)
-    rank_ok = s[:, 4] > 1e-10 * s[:, 0]
-    basis = vt[:, 5:, :]  # (B, 4, 9): X, Y, Z, W
+    # the null space from a complete QR of A^T (3x cheaper than the SVD for stacks of 5 x 9):
+    # the last four columns of Q are orthogonal to the five rows of A; the diagonal of R tells the rank
+    q, r = np.linalg.qr(np.swapaxes(A, 1, 2), mode="complete")  # q (B, 9, 9), r (B, 9, 5)
+    diag = np.abs(np.diagonal(r[:, :5, :5], axis1=1, axis2=2))
+    rank_ok = diag.min(axis=1) > 1e-10 * diag.max(axis=1)
+    basis = np.swapaxes(q[:, :, 5:], 1, 2)  # (B, 4, 9): X, Y, Z, W
     L = np.transpose(basis.reshape(B, 4, 3, 3), (0, 2, 3, 1))  # (B, 3, 3, 4)
     M = _constraint_matrix(L)
     cubic_block, rest = M[:, :, :10], M[:, :, 10:]

@@ -12,7 +12,8 @@ order 1): the single-sample public functions (:func:`~.homography.fit_homography
   eq. 37-41, has the same solution) in closed form through the projective frames of the two
   quadruples, with the degeneracy and orientation tests on the same triangle areas.
 * :func:`fundamental_7point_batch`: Hartley & Zisserman 11.1.2, ``det(F1 + a F2) = 0``, with
-  the cubic solved in closed form, batched.
+  the cubic solved in closed form, batched (:func:`fundamental_7point_rows` from precomputed
+  8-point rows).
 * :func:`sample_orientation_ok`: the cheap degeneracy test of a 4-point homography sample
   (collinear triples; triangle orientations flipped between the images, Chum & Matas 2005).
 """
@@ -192,7 +193,13 @@ def fundamental_7point_batch(x1, x2):
     B = x1.shape[0]
     h1 = np.concatenate([x1, np.ones((B, 7, 1))], axis=2)
     h2 = np.concatenate([x2, np.ones((B, 7, 1))], axis=2)
-    A = (h2[:, :, :, None] * h1[:, :, None, :]).reshape(B, 7, 9)
+    return fundamental_7point_rows((h2[:, :, :, None] * h1[:, :, None, :]).reshape(B, 7, 9))
+
+
+def fundamental_7point_rows(A):
+    """:func:`fundamental_7point_batch` from the 8-point rows ``A (B, 7, 9)`` of the samples
+    (row ``h2 (x) h1`` of a pair, conditioned coordinates): RANSAC computes the rows of all
+    pairs once and gathers them per sample."""
     f1, f2, ok = null_space_two(A)
     F1, F2 = f1[ok].reshape(-1, 3, 3), f2[ok].reshape(-1, 3, 3)
     samples = np.flatnonzero(ok)
@@ -205,9 +212,12 @@ def fundamental_7point_batch(x1, x2):
     roots, real = real_cubic_roots(coeffs[good])
     which, k = np.nonzero(real)
     idx = np.flatnonzero(good)[which]
-    P = np.where(swap[idx, None, None], F2[idx], F1[idx])  # F = P + a Q
-    Q = np.where(swap[idx, None, None], F1[idx], F2[idx])
-    F = P + roots[which, k][:, None, None] * Q
+    # F = F1 + a F2, or in the other chart F2 + b F1: the scalar weights of F1 and F2 per root
+    # (cheaper than choosing between the 3 x 3 matrices)
+    r = roots[which, k]
+    sw = swap[idx]
+    F = np.where(sw, r, 1.0)[:, None, None] * F1[idx]
+    F += np.where(sw, 1.0, r)[:, None, None] * F2[idx]
     F /= np.linalg.norm(F, axis=(1, 2), keepdims=True)
     finite = np.isfinite(F).all(axis=(1, 2))
     return F[finite], samples[idx][finite]

@@ -9,13 +9,16 @@ problem description (:class:`RobustProblem`):
 * **Sampling**: minimal samples drawn uniformly without replacement from
   ``numpy.random.default_rng(seed)``, so a seed gives the same result every run; many samples
   are drawn and solved at once (stacked linear algebra, :mod:`.minimal`,
-  :mod:`.essential_5point`, :mod:`.pnp`), in batches of 32, 64, 128, ... samples, at most
-  1024 (fewer for many points): for small problems NumPy's per-call overhead, not the
-  arithmetic, is the cost of a batch. Degenerate 4-point homography samples (collinear or
+  :mod:`.essential_5point`, :mod:`.pnp`), in batches of 32, 64, 128, ... samples (96, 192,
+  ... for fundamental matrices), at most 1024 (fewer for many points): for small problems
+  NumPy's per-call overhead, not the arithmetic, is the cost of a batch. The last batch takes
+  what the adaptive count still needs plus 5 % of it (so a slightly changed count does not
+  cost a tail batch of a handful of samples). Degenerate 4-point homography samples (collinear or
   orientation-flipped) give no model (tested inside the closed-form solver).
 * **Preview**: every batch's hypotheses are first scored on a random subset of 32 points and
   only those whose support there could match the best so far (and the batch's best) are
-  scored on all points (:func:`_preview`).
+  scored on all points (:func:`_preview`; for large batches a first look at 8 of the 32 drops
+  the models with none of them within the threshold).
 * **Scoring**: for homographies, fundamental and essential matrices the MAGSAC++ quality
   (Barath, Noskova, Ivashechkin & Matas 2020; what OpenCV's ``USAC_MAGSAC`` uses), the sum of
   the loss of :func:`sigma_consensus_loss` (noise scale marginalised up to ``sigma_max =
@@ -29,8 +32,12 @@ problem description (:class:`RobustProblem`):
   ``log(1 - confidence) / log(1 - w^m)`` with ``w`` the inlier ratio (within ``threshold``)
   of the best model so far and ``m`` the sample size (Hartley & Zisserman eq. 4.18), bounded
   by ``min_iterations`` and ``max_iterations`` (samples drawn, degenerate ones included).
+  For essential matrices a new best model gets one step of the accurate final polish first
+  when more than 64 samples are still to come (the cheap local-optimisation refit leaves a few
+  inliers beyond the threshold, which would cost many samples).
 * **Local optimisation** (LO-RANSAC, Chum, Matas & Kittler 2003), run on every hypothesis that
-  beats the best *raw* hypothesis so far (so a raw model slightly worse than an optimised one
+  beats the best *raw* hypothesis so far (for fundamental matrices only if it is also within
+  10 % of the optimised best; so a raw model slightly worse than an optimised one
   still gets its chance to optimise into a better basin; the better model found earlier also
   stops the sampling earlier): for the MAGSAC++ problems
   (:func:`_magsac_local_optimization`) the inner RANSAC of LO+ (Lebeda, Matas & Chum 2012:
@@ -64,12 +71,23 @@ from .errors import Cancelled, CheiralityError, DegenerateInput, InvalidInput, N
 from .essential import cheirality_counts, decompose_essential, normalized_coordinates, refine_essential
 from .essential_5point import essential_5point_batch
 from .linalg import hartley_normalization, homogeneous, normalize_sign_frobenius
-from .minimal import fundamental_7point_batch, homography_4point_batch
+from .minimal import fundamental_7point_rows, homography_4point_batch
 from .pnp import _check_K, bearing_vectors, p3p_batch, pose_residuals_squared, refine_pose
+from .triangulation import triangulate_homogeneous
 from .validation import as_matrix, as_point_pairs, as_points
 
 DEFAULT_MAX_ITERATIONS = 10000
 _FIRST_BATCH = 32
+# F: 96 7-point samples are solved for not much more than 32 (NumPy overhead), and at 30 %
+# outliers they are most of the ~110 needed, which saves a batch and usually a local
+# optimisation. (Not for E: a 5-point sample costs a 10 x 10 eigen-decomposition, ~50 us.)
+_FIRST_BATCH_F = 96
+# F: a raw hypothesis more than 10 % worse (MAGSAC++ quality) than the optimised best is not
+# optimised: on the benchmark scenes those optimisations all ended at the model already known
+# (50 % outliers: raw 287 and 281 against 238), and each costs about a millisecond
+_LO_MARGIN_F = 0.1
+_TAIL_MARGIN = 0.05
+_ACCURATE_STEP_SAMPLES = 64  # see _run_ransac: about the cost of one accurate refit of E in 5-point samples
 _BATCH_GROWTH = 2
 _LO_INNER_SKIP = 0.75  # no inner RANSAC when this fraction of the pairs is within 1.5 x the threshold
 _MAGSAC_TOP = 3  # models per batch whose MAGSAC++ quality is computed (the best by MSAC)
@@ -82,6 +100,8 @@ _LO_MULT = 2.0
 _LO_INNER_MULT = 1.5  # the inner samples of _magsac_local_optimization: pairs within 1.5 x the threshold
 _FINAL_STEPS = 10
 _PREVIEW = 32  # points of the preview subset (see _preview)
+_PRE_PREVIEW = 8  # of which a first look at this many (for at least _PRE_PREVIEW_MIN models)
+_PRE_PREVIEW_MIN = 256
 _CHEIRALITY_SUBSET = 64  # pairs that choose among the four poses of E (ransac_relative_pose)
 
 
@@ -98,8 +118,10 @@ class RobustProblem:
     (B,) bool`` optional; ``refit_batch`` also takes float weights ``(K, N)`` in [0, 1] instead
     of masks, and ``weighted_final`` says to polish the final model with them
     (:func:`_sigma_consensus`); ``refit_fast`` optional, a cheaper ``refit_batch`` for the
-    local optimisation (the final polish then uses ``refit_batch``). ``what`` names the model
-    and ``unit`` the data in messages.
+    local optimisation (the final polish then uses ``refit_batch``). ``first_batch``: samples
+    of the first batch; ``lo_margin``: a raw hypothesis (MAGSAC++ problems) is optimised only
+    if its quality is within this fraction of the optimised best (default: always). ``what``
+    names the model and ``unit`` the data in messages.
     """
 
     func: str
@@ -117,6 +139,8 @@ class RobustProblem:
     refit_batch: Callable | None = None
     weighted_final: bool = False
     refit_fast: Callable | None = None
+    first_batch: int = _FIRST_BATCH
+    lo_margin: float = math.inf
 
 
 @dataclass
@@ -175,7 +199,18 @@ def _preview(problem, models, best_ratio, thr2, rng):
     (in the first batches of a problem with many outliers most models are then dropped here).
     """
     subset = rng.choice(problem.n, _PREVIEW, replace=False)
-    counts = (problem.residuals(models, subset) < thr2).sum(axis=1)
+    if len(models) >= _PRE_PREVIEW_MIN:
+        # a first look at the first _PRE_PREVIEW points of the subset: a model with none of them
+        # within the threshold is dropped (a model with the inlier ratio w survives it with
+        # probability 1 - (1 - w)^8: 99.5 % at w = 0.48, and those it drops had no chance of
+        # beating the best), which removes most wrong models for a quarter of the cost
+        first = (problem.residuals(models, subset[:_PRE_PREVIEW]) < thr2).sum(axis=1)
+        models, first = models[first > 0], first[first > 0]
+        if not len(models):
+            return models
+        counts = first + (problem.residuals(models, subset[_PRE_PREVIEW:]) < thr2).sum(axis=1)
+    else:
+        counts = (problem.residuals(models, subset) < thr2).sum(axis=1)
     mean = best_ratio * _PREVIEW
     cut = mean - 3.0 * np.sqrt(mean * (1.0 - best_ratio)) - 1.0
     top = float(counts.max())
@@ -323,14 +358,23 @@ def _sigma_terms(r2, sigma_max):
     (they share the incomplete gamma function, the expensive part)."""
     from scipy.special import erfc  # lazily: importing the solver must not load SciPy
 
-    x = np.minimum(np.where(np.isnan(r2), np.inf, r2) / (2.0 * sigma_max * sigma_max), 0.5 * _SIGMA_K**2)
+    cap = 0.5 * _SIGMA_K**2
+    # fmin: NaN (and inf) become the cap, in one pass
+    x = np.fmin(np.asarray(r2, dtype=float) * (0.5 / (sigma_max * sigma_max)), cap)
     r = np.sqrt(x)
     e = np.exp(-x)
-    q = erfc(r) + (2.0 / np.sqrt(np.pi)) * r * e
-    w = (q - _SIGMA_TAIL) / (1.0 - _SIGMA_TAIL)  # 0 at the cut x = k^2 / 2 (up to rounding)
-    w = np.where(x < 0.5 * _SIGMA_K**2, w, 0.0)
-    p = 1.0 - q - x * r * e / _GAMMA_5_2
-    loss = (sigma_max * sigma_max / (1.0 - _SIGMA_TAIL)) * (x * q + 1.5 * p - _SIGMA_TAIL * x)
+    e *= r  # r exp(-x)
+    q = erfc(r)
+    q += (2.0 / np.sqrt(np.pi)) * e
+    w = q - _SIGMA_TAIL
+    w *= (1.0 / (1.0 - _SIGMA_TAIL)) * (x < cap)  # 0 from the cut x = k^2 / 2 on
+    # loss = c (x q + 1.5 p - tail x) with p = 1 - q - x r e / Gamma(5/2)
+    loss = q - _SIGMA_TAIL
+    loss *= x
+    loss += 1.5 * (1.0 - q)
+    e *= x
+    loss -= (1.5 / _GAMMA_5_2) * e
+    loss *= sigma_max * sigma_max / (1.0 - _SIGMA_TAIL)
     return w, loss
 
 
@@ -411,12 +455,17 @@ def _run_ransac(problem, threshold, confidence, seed, max_iterations, min_iterat
     batch_cap = int(np.clip(_MAX_RESIDUALS_PER_BATCH // max(1, n * problem.models_per_sample), 8, _MAX_BATCH))
     best_model, best_score, best_count, best_r2 = None, np.inf, 0, None
     best_raw = np.inf  # the best MAGSAC++ quality of a hypothesis before local optimisation
-    needed, drawn, batch = max_iterations, 0, _FIRST_BATCH
+    needed, drawn, batch = max_iterations, 0, problem.first_batch
     while drawn < min(max_iterations, max(needed, min_iterations)):
         target = min(max_iterations, max(needed, min_iterations))
         # the rest at once when it is at most twice the batch: a tail batch of a few samples
         # costs as much NumPy overhead as a full one
-        count = int(min(batch_cap, target - drawn if target - drawn <= 2 * batch else batch))
+        # (with a margin of _TAIL_MARGIN of the target: the needed count moves a little when the
+        # best model changes, and a tail batch of a handful of samples costs a full batch's overhead)
+        rest = target - drawn
+        if rest <= 2 * batch and needed > min_iterations:
+            rest = min(max_iterations, target + math.ceil(_TAIL_MARGIN * target)) - drawn
+        count = int(min(batch_cap, rest if rest <= 2 * batch * (1.0 + _TAIL_MARGIN) + 1 else batch))
         batch *= _BATCH_GROWTH  # few batches: each costs ~0.2 ms of NumPy call overhead
         samples = draw_samples(rng, n, m, count)
         drawn += count
@@ -444,7 +493,8 @@ def _run_ransac(problem, threshold, confidence, seed, max_iterations, min_iterat
                     if scores[k] < best_raw:
                         best_raw = float(scores[k])
                         model, model_r2, score = models[top[k]], r2[top[k]], best_raw
-                        if local_optimization:
+                        # (not when it is far worse than the optimised best: problem.lo_margin)
+                        if local_optimization and score < best_score * (1.0 + problem.lo_margin):
                             model, model_r2, score = _magsac_local_optimization(
                                 problem, model, model_r2, score, thr2, rng)
                         if score < best_score:
@@ -460,6 +510,16 @@ def _run_ransac(problem, threshold, confidence, seed, max_iterations, min_iterat
                 if improved:
                     best_count = int((best_r2 < thr2).sum())
                     needed = iterations_needed(best_count / n, m, confidence)
+                    if (magsac and local_optimization and problem.refit_fast is not None
+                            and _ACCURATE_STEP_SAMPLES < needed - drawn and needed < max_iterations):
+                        # one accurate step now (the final polish would take it anyway) when many
+                        # samples are still to come: the cheap refit leaves a few inliers beyond
+                        # the threshold (E, 50 % outliers: 136 against 145 after the polish),
+                        # which the stopping rule would pay for with up to a third more samples
+                        best_model, best_r2, best_score = _sigma_consensus(problem, best_model, thr2, best_r2,
+                                                                           steps=1)
+                        best_count = int((best_r2 < thr2).sum())
+                        needed = iterations_needed(best_count / n, m, confidence)
         if progress is not None:
             progress(min(1.0, drawn / max(1, min(max_iterations, max(needed, min_iterations)))),
                      f"{func}: {drawn} samples, best {best_count} of {n} {problem.unit} agree")
@@ -616,24 +676,50 @@ def ransac_homography(src, dst, threshold=3.0, confidence=0.999, seed=0, *, max_
 # fundamental matrix
 
 
-def _sampson_squared(F, h1T, h2T):
+def _congruence(left, M, right):
+    """``left @ M @ right`` for a stack ``M (K, 3, 3)`` and ``left, right (3, 3)``, as two
+    ``(3K, 3) @ (3, 3)`` products: a stack of 3 x 3 products costs a BLAS call per model."""
+    K = len(M)
+    G = (M.reshape(3 * K, 3) @ right).reshape(K, 3, 3)
+    return np.swapaxes((np.swapaxes(G, 1, 2).reshape(3 * K, 3) @ left.T).reshape(K, 3, 3), 1, 2)
+
+
+_SAMPSON_CHUNK = 16384  # (models x pairs) per block of _sampson_squared: 128 kB temporaries
+
+
+def _sampson_squared(F, h1T, h2T, kronT):
     """Squared Sampson distances ``(K, N)`` in pixels of models ``F (K, 3, 3)`` for homogeneous
-    pixels given transposed, ``h1T, h2T (3, N)`` (third row ones); ``inf`` or NaN where
-    undefined (a pair exactly at both epipoles), which counts as an outlier everywhere."""
-    # batched (K, 3, 3) @ (3, N) matmuls: twice as fast as einsum, and unlike one (3K, 3) @ (3, N)
-    # GEMM they never start BLAS threads (which cost 10x on a busy machine)
-    Fx1 = F @ h1T  # (K, 3, N)
-    Ftx2 = np.swapaxes(F[:, :, :2], 1, 2) @ h2T  # rows 0, 1 of F^T x2: (K, 2, N)
-    num = Fx1[:, 0] * h2T[0]
-    num += Fx1[:, 1] * h2T[1]
-    num += Fx1[:, 2]  # h2T[2] = 1
-    num *= num
-    den = np.square(Fx1[:, 0])
-    den += np.square(Fx1[:, 1])
-    den += np.square(Ftx2[:, 0])
-    den += np.square(Ftx2[:, 1])
-    num /= den  # 0/0 at an epipole: NaN (errstate set by run_ransac)
-    return num
+    pixels given transposed, ``h1T, h2T (3, N)`` (third row ones), with ``kronT (9, N)`` the
+    rows ``h2 (x) h1`` of the 8-point system transposed (so ``x2^T F x1`` of a block of models
+    is one product with the flattened ``F``); ``inf`` or NaN where undefined (a pair exactly at
+    both epipoles), which counts as an outlier everywhere.
+
+    Blocks of models of about ``_SAMPSON_CHUNK`` residuals: each block's temporaries stay in
+    the cache and below malloc's mmap threshold (fresh multi-megabyte temporaries cost a page
+    fault per 4 kB, which made the batched version 3x slower on the preview's thousands of
+    models), and each product is small enough never to start BLAS threads (which cost 10x on a
+    busy machine). A stack of per-model 3 x 3 products would cost one BLAS call per model."""
+    K, N = F.shape[0], h1T.shape[1]
+    flat = F.reshape(K, 9)
+    # rows 0 and 1 of F x1 and of F^T x2, component-major: (2, K, 3) each
+    rows1 = np.swapaxes(F[:, :2, :], 0, 1)
+    rows2 = np.transpose(F[:, :, :2], (2, 0, 1))
+    out = np.empty((K, N))
+    step = max(1, _SAMPSON_CHUNK // max(1, N))
+    for i in range(0, K, step):
+        j = min(K, i + step)
+        c = j - i
+        num = flat[i:j] @ kronT  # x2^T F x1: (c, N)
+        den = rows1[:, i:j].reshape(2 * c, 3) @ h1T
+        den *= den
+        tail = rows2[:, i:j].reshape(2 * c, 3) @ h2T
+        tail *= tail
+        den += tail
+        d = den[:c]
+        d += den[c:]
+        num *= num
+        np.divide(num, d, out=out[i:j])  # 0/0 at an epipole: NaN (errstate set by run_ransac)
+    return out
 
 
 def _fundamental_problem(x1, x2, func):
@@ -642,20 +728,21 @@ def _fundamental_problem(x1, x2, func):
     n2, T2 = _normalized(x2, "x2", func)
     h1, h2 = homogeneous(x1), homogeneous(x2)
     h1T, h2T = np.ascontiguousarray(h1.T), np.ascontiguousarray(h2.T)
+    kronT = np.ascontiguousarray((h2[:, :, None] * h1[:, None, :]).reshape(n, 9).T)  # pixel 8-point rows
     hn1, hn2 = homogeneous(n1), homogeneous(n2)
     A = (hn2[:, :, None] * hn1[:, None, :]).reshape(n, 9)  # 8-point rows (notes 5.3), normalised
     AA = (A[:, :, None] * A[:, None, :]).reshape(n, 81)  # their outer products, for the normal matrices
 
     def to_pixels(F_n):
-        F = np.swapaxes(T2, -1, -2) @ F_n @ T1
+        F = _congruence(T2.T, F_n, T1)
         return F / np.linalg.norm(F, axis=(-2, -1), keepdims=True)
 
     def solve(samples):
-        F_n, owner = fundamental_7point_batch(n1[samples], n2[samples])
+        F_n, owner = fundamental_7point_rows(A[samples])
         return to_pixels(F_n), owner
 
     def residuals(F, idx=slice(None)):
-        return _sampson_squared(F, h1T[:, idx], h2T[:, idx])
+        return _sampson_squared(F, h1T[:, idx], h2T[:, idx], kronT[:, idx])
 
     def refit_batch(masks, F):
         # 8-point rows divided by the Sampson denominator of the current F: the weighted
@@ -678,7 +765,8 @@ def _fundamental_problem(x1, x2, func):
         return F_new[0] if len(F_new) else None
 
     return RobustProblem(func, "a fundamental matrix", "point pairs", n, 7, solve, residuals, refit, refit_min=8,
-                         models_per_sample=3, refit_batch=refit_batch, weighted_final=True)
+                         models_per_sample=3, refit_batch=refit_batch, weighted_final=True,
+                         first_batch=_FIRST_BATCH_F, lo_margin=_LO_MARGIN_F)
 
 
 def ransac_fundamental(x1, x2, threshold=1.0, confidence=0.999, seed=0, *, max_iterations=DEFAULT_MAX_ITERATIONS,
@@ -714,6 +802,7 @@ def _essential_problem(x1, x2, K1, K2, func):
     y1, y2 = normalized_coordinates(x1, K1), normalized_coordinates(x2, K2)
     h1, h2 = homogeneous(x1), homogeneous(x2)
     h1T, h2T = np.ascontiguousarray(h1.T), np.ascontiguousarray(h2.T)
+    kronT = np.ascontiguousarray((h2[:, :, None] * h1[:, None, :]).reshape(n, 9).T)
     K1_inv, K2_inv = np.linalg.inv(K1), np.linalg.inv(K2)
 
     def solve(samples):
@@ -721,7 +810,7 @@ def _essential_problem(x1, x2, K1, K2, func):
 
     def residuals(E, idx=slice(None)):
         # the Sampson distance in pixels of F = K2^-T E K1^-1: exact pixel units, no focal scaling
-        return _sampson_squared(K2_inv.T @ E @ K1_inv, h1T[:, idx], h2T[:, idx])
+        return _sampson_squared(_congruence(K2_inv.T, E, K1_inv), h1T[:, idx], h2T[:, idx], kronT[:, idx])
 
     def refit(mask, E):
         E_new = refine_essential(E, x1[mask], x2[mask], K1, K2, max_iterations=4)
@@ -769,6 +858,47 @@ def _intrinsics(K, name, func):
     return K
 
 
+def _front_counts(candidates, y1, y2):
+    """For each pose ``(R, t)`` of ``candidates``, how many pairs of normalised coordinates
+    ``y1, y2 (N, 2)`` have both depths positive, ``(len(candidates),)`` ints: the depths
+    ``(l1, l2)`` minimising ``|l1 R y1 + t - l2 y2|`` (the midpoint triangulation, a 2 x 2
+    solve in closed form, all poses at once). It agrees with the linear triangulation of
+    :func:`~.essential.cheirality_counts` except for pairs whose rays are (nearly) parallel,
+    so it only chooses the candidate; the returned mask comes from ``cheirality_counts``."""
+    R = np.stack([c[0] for c in candidates])  # (C, 3, 3)
+    t = np.stack([c[1] for c in candidates])  # (C, 3)
+    a = homogeneous(y1) @ np.swapaxes(R, 1, 2)  # R y1: (C, N, 3)
+    b = homogeneous(y2)  # (N, 3)
+    aa, bb, ab = (a * a).sum(axis=2), (b * b).sum(axis=1), (a * b).sum(axis=2)
+    at, bt = a @ t[:, :, None], (b @ t.T).T[:, :, None]  # (C, N, 1)
+    at, bt = at[..., 0], bt[..., 0]
+    # normal equations [aa, -ab; -ab, bb] (l1, l2) = (-at, bt); the determinant is >= 0
+    det = aa * bb - ab * ab
+    l1 = -at * bb + ab * bt
+    l2 = aa * bt - ab * at
+    return ((l1 * det > 0) & (l2 * det > 0)).sum(axis=1)
+
+
+def _cheirality_four(candidates, y1, y2):
+    """:func:`~.essential.cheirality_counts` of the four poses of :func:`~.essential.decompose_essential`
+    (``(R1, t), (R1, -t), (R2, t), (R2, -t)``), a list of ``(count, mask)``, from two
+    triangulations instead of four: the linear triangulation ``X = (Xs, w)`` under ``[R | t]``
+    is ``(Xs, -w)`` under ``[R | -t]``, which negates both depth products ``(P X)_3 w``, so a
+    pair in front of both cameras for one is behind both for the other."""
+    out = []
+    for (R, t), (R_neg, t_neg) in (candidates[0:2], candidates[2:4]):
+        if not (np.array_equal(R, R_neg) and np.array_equal(t, -t_neg)):  # not that layout: plainly
+            out += [cheirality_counts(R, t, y1, y2), cheirality_counts(R_neg, t_neg, y1, y2)]
+            continue
+        P = np.stack([np.hstack([np.eye(3), np.zeros((3, 1))]), np.hstack([R, t[:, None]])])
+        X = triangulate_homogeneous(P, np.stack([y1, y2]))
+        d1 = X[:, 2] * X[:, 3]
+        d2 = (X @ P[1, 2]) * X[:, 3]
+        front, back = (d1 > 0) & (d2 > 0), (d1 < 0) & (d2 < 0)
+        out += [(int(front.sum()), front), (int(back.sum()), back)]
+    return out
+
+
 def ransac_relative_pose(x1, x2, K1, K2, threshold=1.0, confidence=0.999, seed=0, *,
                          max_iterations=DEFAULT_MAX_ITERATIONS, min_iterations=0, local_optimization=True,
                          min_inliers=None, progress=None, cancel=None):
@@ -803,12 +933,12 @@ def ransac_relative_pose(x1, x2, K1, K2, threshold=1.0, confidence=0.999, seed=0
     # each pair is in front of both cameras for exactly one candidate: when one candidate holds
     # 80 % of a spread subset of 64 pairs it is the answer, and only its mask is needed in full
     sub = np.unique(np.linspace(0, len(y1) - 1, min(len(y1), _CHEIRALITY_SUBSET)).astype(int))
-    sub_counts = [cheirality_counts(R, t, y1[sub], y2[sub])[0] for R, t in candidates]
+    sub_counts = _front_counts(candidates, y1[sub], y2[sub])
     best = int(np.argmax(sub_counts))
     if len(sub) < len(y1) and sub_counts[best] >= 0.8 * len(sub):
         counts = {best: cheirality_counts(*candidates[best], y1, y2)}
     else:
-        counts = {k: cheirality_counts(R, t, y1, y2) for k, (R, t) in enumerate(candidates)}
+        counts = dict(enumerate(_cheirality_four(candidates, y1, y2)))
         best = max(counts, key=lambda k: counts[k][0])
     if 2 * counts[best][0] <= int(inliers.sum()):
         raise CheiralityError(
