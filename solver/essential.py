@@ -11,6 +11,8 @@ entry positive; its singular values are then ``(1, 1, 0) / sqrt(2)`` (the "(1, 1
 contract up to that scale).
 """
 
+import math
+
 import numpy as np
 
 from .errors import CheiralityError, DegenerateInput, InvalidInput
@@ -48,11 +50,28 @@ def essential_from_pose(R, t):
     return normalize_sign_frobenius(skew(np.asarray(t, dtype=np.float64)) @ np.asarray(R, dtype=np.float64))
 
 
-def _sampson_terms(F, h1, h2):
-    """``(num, a, b, c, d)``: ``x2^T F x1`` and the first two entries of ``F x1`` and ``F^T x2``."""
-    Fx1 = h1 @ F.T
-    Ftx2 = h2 @ F
-    return np.einsum("ij,ij->i", h2, Fx1), Fx1[:, 0], Fx1[:, 1], Ftx2[:, 0], Ftx2[:, 1]
+# [e_k]x for the unit vectors e_k: d/dw_k of exp([w]x) R at w = 0 is [e_k]x R
+_GENERATORS = skew(np.eye(3))
+_EYE3 = np.eye(3)
+
+
+def _skew3(v):
+    """``[v]x (3, 3)`` of one 3-vector, built from Python floats (one NumPy call, not eight:
+    :func:`refine_essential` builds several per iteration)."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def _rotation3(w):
+    """``exp([w]x)`` of one angle-axis 3-vector (Rodrigues' formula, as
+    :func:`~.so3.rotation_from_vector`, in Python floats for the one small matrix)."""
+    theta = math.sqrt(float(w @ w))
+    K = _skew3(w)
+    if theta < 1e-8:
+        a, b = 1.0 - theta * theta / 6.0, 0.5 - theta * theta / 24.0
+    else:
+        a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / (theta * theta)
+    return _EYE3 + a * K + b * (K @ K)
 
 
 def _tangent_basis(t):
@@ -73,41 +92,72 @@ def refine_essential(E, x1, x2, K1, K2, *, weights=None, max_iterations=50):
     ``weights (N,)`` (optional, >= 0) minimise ``sum_i w_i d_i^2`` instead; pairs of weight 0
     are left out (RANSAC's re-weighted final fits use this).
     """
-    from .so3 import rotation_from_vector
-
-    R, t = decompose_essential(E)[0]
     h1, h2 = homogeneous(x1), homogeneous(x2)
     sw = 1.0
     if weights is not None:
         weights = np.asarray(weights, dtype=np.float64)
         keep = weights > 0
         h1, h2, sw = h1[keep], h2[keep], np.sqrt(weights[keep])
-    A, B = np.linalg.inv(K2).T, np.linalg.inv(K1)
+    return _refine_essential_points(
+        E,
+        np.ascontiguousarray(h1.T),
+        np.ascontiguousarray(h2.T),
+        np.linalg.inv(K2).T,
+        np.linalg.inv(K1),
+        sw,
+        max_iterations,
+    )
+
+
+def _refine_essential_points(E, h1T, h2T, A, B, sw, max_iterations):
+    """:func:`refine_essential` on homogeneous pixels ``h1T, h2T (3, N)`` with ``F = A E B``
+    (``A = K2^-T``, ``B = K1^-1``) and residual weights ``sw`` (the square roots of the
+    weights, ``(N,)`` or 1.0).
+
+    The Jacobian of the five parameters is three matrix products with precomputed outer
+    products of the points, not a loop over the parameters: with ``r = num / den``,
+    ``num = x2^T F x1`` (linear in ``F``: the rows ``x2 (x) x1``) and ``den^2 = |P F x1|^2 +
+    |P F^T x2|^2`` (``P = diag(1, 1, 0)``), the derivative along ``dF`` is ``dnum / den - num
+    (x1^T F^T P dF x1 + x2^T F P dF^T x2) / den^3``, whose quadratic forms are the rows
+    ``x1 (x) x1`` and ``x2 (x) x2`` times the flattened 3 x 3 matrices. The residuals
+    themselves are computed directly (no quadratic form), so the cost is exact.
+    """
+    R, t = decompose_essential(E)[0]
+    n = h1T.shape[1]
+    k21 = (h2T[:, None, :] * h1T[None, :, :]).reshape(9, n)  # x2 (x) x1: num = vec(F) @ k21
+    quad = np.concatenate(
+        [(h1T[:, None, :] * h1T[None, :, :]).reshape(9, n), (h2T[:, None, :] * h2T[None, :, :]).reshape(9, n)]
+    )  # (18, N)
 
     def residuals(R, t):
-        num, a, b, c, d = _sampson_terms(A @ skew(t) @ R @ B, h1, h2)
-        den = np.maximum(np.sqrt(a * a + b * b + c * c + d * d), 1e-300)
-        return sw * num / den, (num, a, b, c, d, den)
+        F = A @ _skew3(t) @ R @ B
+        Fx1, Ftx2 = F[:2] @ h1T, F[:, :2].T @ h2T  # (2, N) each: a, b and c, d
+        den = np.sqrt((Fx1 * Fx1).sum(axis=0) + (Ftx2 * Ftx2).sum(axis=0))
+        den = np.maximum(den, 1e-300)
+        num = F.reshape(9) @ k21
+        return sw * num / den, (F, num, den)
 
     r, terms = residuals(R, t)
     if not np.isfinite(r).all() or np.abs(r).max(initial=0.0) <= 1e-12:
         return normalize_sign_frobenius(E)  # exact already (or a pair at an epipole): keep it
     cost = r @ r
     mu = 1e-3
+    eye5 = 1e-300 * np.eye(5)
     for _ in range(max_iterations):
-        num, a, b, c, d, den = terms
+        F, num, den = terms
         basis = _tangent_basis(t)
         # derivatives of E: d/dw_k [t]x exp([w]x) R = [t]x [e_k]x R, d/dbeta_j [t + b_j]x R = [b_j]x R
-        dE = [skew(t) @ skew(e) @ R for e in np.eye(3)] + [skew(bj) @ R for bj in basis]
-        J = np.empty((len(r), 5))
-        for k, dEk in enumerate(dE):
-            dnum, da, db, dc, dd = _sampson_terms(A @ dEk @ B, h1, h2)
-            dden = (a * da + b * db + c * dc + d * dd) / den
-            J[:, k] = sw * (dnum / den - num * dden / den**2)
-        JtJ, Jtr = J.T @ J, J.T @ r
+        dF = A @ np.concatenate([_skew3(t) @ _GENERATORS @ R, skew(basis) @ R]) @ B  # (5, 3, 3)
+        forms = np.concatenate(
+            [(F[:2].T @ dF[:, :2]).reshape(5, 9), (F[:, :2] @ np.swapaxes(dF[:, :, :2], 1, 2)).reshape(5, 9)], axis=1
+        )
+        u = sw / den
+        Jt = u * (dF.reshape(5, 9) @ k21) - (u * num / (den * den)) * (forms @ quad)  # (5, N)
+        JtJ, Jtr = Jt @ Jt.T, Jt @ r
+        damping = np.diag(np.diag(JtJ))
         while True:
-            step = np.linalg.solve(JtJ + mu * np.diag(np.diag(JtJ)) + 1e-300 * np.eye(5), -Jtr)
-            R_new = rotation_from_vector(step[:3]) @ R
+            step = np.linalg.solve(JtJ + mu * damping + eye5, -Jtr)
+            R_new = _rotation3(step[:3]) @ R
             t_new = t + step[3:] @ basis
             t_new /= np.linalg.norm(t_new)
             r_new, terms_new = residuals(R_new, t_new)
@@ -122,7 +172,7 @@ def refine_essential(E, x1, x2, K1, K2, *, weights=None, max_iterations=50):
         cost, mu = cost_new, max(mu * 0.1, 1e-12)
         if converged:
             break
-    return normalize_sign_frobenius(skew(t) @ R)
+    return normalize_sign_frobenius(_skew3(t) @ R)
 
 
 def fit_essential(x1, x2, K1, K2, *, refine=True):

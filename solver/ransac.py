@@ -36,8 +36,8 @@ problem description (:class:`RobustProblem`):
   when more than 64 samples are still to come (the cheap local-optimisation refit leaves a few
   inliers beyond the threshold, which would cost many samples).
 * **Local optimisation** (LO-RANSAC, Chum, Matas & Kittler 2003), run on every hypothesis that
-  beats the best *raw* hypothesis so far (for fundamental matrices only if it is also within
-  10 % of the optimised best; so a raw model slightly worse than an optimised one
+  beats the best *raw* hypothesis so far (for fundamental and essential matrices only if it is
+  also within 10 % of the optimised best; so a raw model slightly worse than an optimised one
   still gets its chance to optimise into a better basin; the better model found earlier also
   stops the sampling earlier): for the MAGSAC++ problems
   (:func:`_magsac_local_optimization`) the inner RANSAC of LO+ (Lebeda, Matas & Chum 2012:
@@ -68,7 +68,13 @@ from collections.abc import Callable
 import numpy as np
 
 from .errors import Cancelled, CheiralityError, DegenerateInput, InvalidInput, NotEnoughData
-from .essential import cheirality_counts, decompose_essential, normalized_coordinates, refine_essential
+from .essential import (
+    _refine_essential_points,
+    cheirality_counts,
+    decompose_essential,
+    normalized_coordinates,
+    refine_essential,
+)
 from .essential_5point import essential_5point_batch
 from .linalg import hartley_normalization, homogeneous, normalize_sign_frobenius
 from .minimal import fundamental_7point_rows, homography_4point_batch
@@ -86,6 +92,9 @@ _FIRST_BATCH_F = 96
 # optimised: on the benchmark scenes those optimisations all ended at the model already known
 # (50 % outliers: raw 287 and 281 against 238), and each costs about a millisecond
 _LO_MARGIN_F = 0.1
+# E: the same rule (bench rows: identical results, 1-2 ms less; 24 more scenes: 3 results move
+# by under 1 %, both ways, mean error unchanged)
+_LO_MARGIN_E = 0.1
 _TAIL_MARGIN = 0.05
 _ACCURATE_STEP_SAMPLES = 64  # see _run_ransac: about the cost of one accurate refit of E in 5-point samples
 _BATCH_GROWTH = 2
@@ -572,6 +581,7 @@ _row_block, _row_in = np.arange(9) // 3, np.arange(9) % 3
 _DLT_COEF = _DLT_BLOCK[_row_block[:, None], _row_block[None, :]].ravel()
 _DLT_SIGN = _DLT_BLOCK_SIGN[_row_block[:, None], _row_block[None, :]].ravel()
 _DLT_SS = (3 * _row_in[:, None] + _row_in[None, :]).ravel()
+_AB_ROW, _AB_COL = np.array([0, 0, 1, 1]), np.array([0, 1, 0, 1])
 
 
 def _homography_problem(src, dst, func):
@@ -596,6 +606,10 @@ def _homography_problem(src, dst, func):
 
     src_hT = np.ascontiguousarray(src_h.T)  # (3, N): one matmul per batch of models
     dst_x, dst_y = dst[:, 0].copy(), dst[:, 1].copy()
+    # per-pair constants of refit_batch's Sampson weights (normalised dst coordinates)
+    x_d, y_d = dst_n[:, 0].copy(), dst_n[:, 1].copy()
+    dst_rows = np.stack([x_d, x_d, y_d, y_d])
+    xx_d, xy2_d, yy_d = x_d * x_d, 2.0 * x_d * y_d, y_d * y_d
 
     def residuals(H, idx=slice(None)):
         # the hot loop's cost: in-place arithmetic, no temporaries beyond two (K, N) arrays. A
@@ -622,22 +636,22 @@ def _homography_problem(src, dst, func):
         # c_i per pair: one (K, 6, N) @ (N, 9) product gives the six blocks of all K matrices.
         H_n = T_d @ H @ T_s_inv
         H_n = H_n / np.linalg.norm(H_n)
-        x_d, y_d = dst_n[:, 0], dst_n[:, 1]
         w = src_nh @ H_n[2]
-        a0 = (H_n[0, 0] - x_d * H_n[2, 0]) * scale_s
-        b0 = (H_n[0, 1] - x_d * H_n[2, 1]) * scale_s
-        a1 = (H_n[1, 0] - y_d * H_n[2, 0]) * scale_s
-        b1 = (H_n[1, 1] - y_d * H_n[2, 1]) * scale_s
+        # rows a0, b0, a1, b1 = (H_n[r, c] - d_r H_n[2, c]) * scale_s for (r, c) = (0, 0), (0, 1),
+        # (1, 0), (1, 1), d_0 = x', d_1 = y': one (4, N) expression instead of four
+        ab = H_n[_AB_ROW, _AB_COL][:, None] - dst_rows * H_n[2, _AB_COL][:, None]
+        ab *= scale_s
+        sq = ab * ab
         wd2 = (w * scale_d) ** 2
-        j00, j01, j11 = a0 * a0 + b0 * b0 + wd2, a0 * a1 + b0 * b1, a1 * a1 + b1 * b1 + wd2
+        j00, j01, j11 = sq[0] + sq[1] + wd2, ab[0] * ab[2] + ab[1] * ab[3], sq[2] + sq[3] + wd2
         det = j00 * j11 - j01 * j01
         if not (np.isfinite(det).all() and (det > 1e-12 * np.abs(det).max()).all()):
             w11, w12, w22 = np.ones(n), np.zeros(n), np.ones(n)
         else:
             w11, w12, w22 = j11 / det, -j01 / det, j00 / det
         coef = np.stack([w11, w12, w22, w11 * x_d + w12 * y_d, w12 * x_d + w22 * y_d,
-                         w11 * x_d * x_d + 2 * w12 * x_d * y_d + w22 * y_d * y_d], axis=1)
-        blocks = (np.asarray(masks, dtype=float)[:, None, :] * coef.T[None]) @ ss  # (K, 6, 9)
+                         w11 * xx_d + w12 * xy2_d + w22 * yy_d])  # (6, N)
+        blocks = (np.asarray(masks, dtype=float)[:, None, :] * coef) @ ss  # (K, 6, 9)
         M = (blocks[:, _DLT_COEF, _DLT_SS] * _DLT_SIGN).reshape(-1, 9, 9)
         vals, vecs = np.linalg.eigh(M)
         H_new = to_pixels(vecs[:, :, 0].reshape(-1, 3, 3))  # unit Frobenius norm
@@ -817,9 +831,13 @@ def _essential_problem(x1, x2, K1, K2, func):
         return E_new if np.isfinite(E_new).all() else None
 
     def refit_batch(weights, E):
-        # weighted Sampson least squares over essential matrices (the final polish)
-        out = [refine_essential(E, x1, x2, K1, K2, weights=w, max_iterations=3)
-               for w in np.asarray(weights, dtype=float)]
+        # weighted Sampson least squares over essential matrices (the final polish):
+        # refine_essential on the pairs of positive weight, without its per-call set-up
+        out = []
+        for w in np.asarray(weights, dtype=float):
+            keep = w > 0
+            out.append(_refine_essential_points(E, h1T[:, keep], h2T[:, keep], K2_inv.T, K1_inv,
+                                                np.sqrt(w[keep]), 3))
         out = [e for e in out if np.isfinite(e).all()]
         return np.array(out) if out else np.empty((0, 3, 3))
 
@@ -848,7 +866,8 @@ def _essential_problem(x1, x2, K1, K2, func):
         return E_new[ok]
 
     return RobustProblem(func, "an essential matrix", "point pairs", n, 5, solve, residuals, refit, refit_min=6,
-                         models_per_sample=10, refit_batch=refit_batch, weighted_final=True, refit_fast=refit_fast)
+                         models_per_sample=10, refit_batch=refit_batch, weighted_final=True, refit_fast=refit_fast,
+                         lo_margin=_LO_MARGIN_E)
 
 
 def _intrinsics(K, name, func):
