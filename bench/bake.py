@@ -31,15 +31,14 @@ bake calls; ours after SciPy's ndimage and the sampler module are imported. Peak
 Quality: PSNR against the true texture over texels both cover (inside a seen face, 1 texel
 inset, ours' coverage > 0 and Cycles' colour not the Clip black).
 
-Measured (2-core machine shared with other jobs, load ~2.5-3; ``make bench-bake``, bpy 4.5.4,
-NumPy 1.26): rendering the photos ~60 s (not timed); ours blend 3.9 s with 1 thread (4.5 s with
-2 - the second core was busy), ours best 4.1 s, Cycles 4.2 s (its first call 6.4 s): Cycles/ours
-about 1.0-1.1, far from the issue's 5x. PSNR on the same 1.34 M texels: ours blend 85.3 dB, ours
-best 111.4 dB, Cycles 105.6 dB (probably its float32 shader maths). Peak memory of ours 190 MiB with
-the outputs (270 MiB with 2 threads); Blender reported a 2.9 GiB allocator peak (its RGBA copies
-of the photos) and 0.8 GiB of Cycles device memory. Before the speed work in solver/bake.py and
-solver/raster.py (same machine, 20 minutes earlier, tile 1024): ours blend 7.3 s, best 8.3 s,
-Cycles 3.7 s.
+Measured (2-core machine, quiet; ``make bench-bake``, bpy 4.5.4, NumPy 1.26; photos rendered in
+~50 s, not timed): ours blend 3.9 s on 1 thread, 2.7 s on 2; ours best 2.3 s on 2; Cycles 2.5 s
+(best of 2 calls): Cycles/ours 0.65-1.1, far from the issue's 5x. PSNR on the same 1.34 M texels:
+ours blend 83.0 dB, ours best 111.4 dB, Cycles 105.6 dB (probably its float32 shader maths).
+Peak memory of ours 194 MiB with the outputs (283 MiB with 2 threads); Blender reported a 2.9 GiB
+allocator peak (its RGBA copies of the photos) and 0.8 GiB of Cycles device memory. Before this
+session's speed work in solver/bake.py and solver/raster.py (tile 1024, loaded machine): ours blend
+7.3 s, best 8.3 s, Cycles 3.7 s. ``--small`` (512^2 from 1 MP): Cycles 0.18 s, ours 1.3 s.
 
     make bench-bake                                    # .venv/bpy45/bin/python bench/bake.py
     .venv/bpy45/bin/python bench/bake.py --small       # 512^2 from 6 x 1 MP, quick check
