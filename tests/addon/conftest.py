@@ -87,3 +87,11 @@ def run_blender_script(tmp_path):
         return {**json.loads(results[0]), "user_folder": str(user)}
 
     return run
+
+
+@pytest.fixture
+def fresh(bpy, dev_addon):
+    """The add-on enabled and an empty scene, emptied again afterwards."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    yield bpy
+    bpy.ops.wm.read_homefile(use_empty=True)

@@ -28,13 +28,6 @@ PHOTOS = [
 ]
 
 
-@pytest.fixture
-def fresh(bpy, dev_addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    yield bpy
-    bpy.ops.wm.read_homefile(use_empty=True)
-
-
 def synthetic(tmp_path, bpy, photos=PHOTOS, n_points=24, seed=5, centred=False, focal_known=False):
     """Photo files, a contract project dict with the true marks, the true cameras and points."""
     rng = np.random.default_rng(seed)

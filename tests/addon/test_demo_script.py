@@ -4,19 +4,11 @@ import os
 import re
 
 import numpy as np
-import pytest
 from addon_helpers import run_sample_script
 
 
 def run_demo(tmp_path, *args):
     return run_sample_script("demo.py", tmp_path, *args)
-
-
-@pytest.fixture
-def fresh(bpy, dev_addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    yield bpy
-    bpy.ops.wm.read_homefile(use_empty=True)
 
 
 def test_demo_solves_meshes_bakes_saves_and_renders(fresh, tmp_path):

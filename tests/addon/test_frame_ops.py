@@ -12,13 +12,6 @@ from solver.so3 import rotation_from_vector
 TOL = 1e-4  # world units; noiseless marks
 
 
-@pytest.fixture
-def fresh(bpy, dev_addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    yield bpy
-    bpy.ops.wm.read_homefile(use_empty=True)
-
-
 def shape_error(xyz, X, names):
     """RMS distance after the best similarity from the truth onto the solve (the shape)."""
     Y = np.array([xyz[n] for n in names])

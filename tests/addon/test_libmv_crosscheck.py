@@ -11,7 +11,6 @@ both paths 0.36 % of the path length and 0.23 deg from the truth.
 """
 
 import numpy as np
-import pytest
 from epipole_helpers import addon_module, write_image
 
 from solver.alignment import apply_similarity, fit_similarity
@@ -24,13 +23,6 @@ W, H, F = 640, 480, 600.0
 N_FRAMES, N_TRACKS, NOISE_PX = 15, 30, 0.25
 # Agreement with the truth after alignment, as a fraction of the path length, and degrees.
 CENTRE_TOL, ANGLE_TOL_DEG = 0.01, 0.5
-
-
-@pytest.fixture
-def fresh(bpy, dev_addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    yield bpy
-    bpy.ops.wm.read_homefile(use_empty=True)
 
 
 def truth():

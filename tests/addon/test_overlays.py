@@ -15,13 +15,6 @@ from solver.so3 import rotation_from_vector
 LINE_TOL_PX = 0.5
 
 
-@pytest.fixture
-def fresh(bpy, dev_addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    yield bpy
-    bpy.ops.wm.read_homefile(use_empty=True)
-
-
 def distance_to_polyline(p, poly):
     a, b = poly[:-1], poly[1:]
     ab = b - a

@@ -30,13 +30,6 @@ ROTATION_TOL_DEG = 0.1  # the issue's bound
 PANO_W = 512
 
 
-@pytest.fixture
-def fresh(bpy, dev_addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    yield bpy
-    bpy.ops.wm.read_homefile(use_empty=True)
-
-
 def true_rotations(seed=1):
     rng = np.random.default_rng(seed)
     yaws = np.arange(len(NAMES)) * 360.0 / len(NAMES) + rng.uniform(-3, 3, len(NAMES))

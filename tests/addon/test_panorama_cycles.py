@@ -53,13 +53,6 @@ SAMPLES = 16
 M0_EULER = (math.pi / 2, 0.0, -math.pi / 2)
 
 
-@pytest.fixture
-def fresh(bpy, dev_addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    yield bpy
-    bpy.ops.wm.read_homefile(use_empty=True)
-
-
 def room_material(bpy):
     mat = bpy.data.materials.new("room")
     if bpy.app.version < (5, 0, 0):  # 5.0 deprecates Material.use_nodes (always nodes)

@@ -27,14 +27,6 @@ SIZES = [(640, 480, "JPEG", "a.jpg"), (300, 500, "PNG", "b.png"), (256, 256, "TI
 
 
 @pytest.fixture
-def fresh(bpy, dev_addon):
-    """An empty scene for each test (the add-on stays enabled)."""
-    bpy.ops.wm.read_homefile(use_empty=True)
-    yield bpy
-    bpy.ops.wm.read_homefile(use_empty=True)
-
-
-@pytest.fixture
 def three_photos(fresh, tmp_path):
     return [write_image(fresh, tmp_path / name, w, h, fmt) for w, h, fmt, name in SIZES]
 

@@ -11,13 +11,6 @@ from solve_helpers import PHOTOS, build_scene, solved_xyz, start_undo, true_scen
 MARK_TOL_PX = 0.5  # the issue's bound; noiseless marks are met to ~1e-3 px (float32 in Blender)
 
 
-@pytest.fixture
-def fresh(bpy, dev_addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    yield bpy
-    bpy.ops.wm.read_homefile(use_empty=True)
-
-
 def state(bpy):
     """Everything a solve may change: counts, poses, lens, solve results."""
     ep = bpy.context.scene.epipole

@@ -14,13 +14,6 @@ def run_script(tmp_path, *args):
     return run_sample_script("solve_photos.py", tmp_path, *args)
 
 
-@pytest.fixture
-def fresh(bpy, dev_addon):
-    bpy.ops.wm.read_homefile(use_empty=True)
-    yield bpy
-    bpy.ops.wm.read_homefile(use_empty=True)
-
-
 def test_batch_solve_writes_a_blend_whose_cameras_show_the_marks(fresh, tmp_path):
     bpy = fresh
     photos = [p for p in PHOTOS if p[0] != "top.tif"]
