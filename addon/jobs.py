@@ -19,6 +19,27 @@ def _solver():
     return solver
 
 
+def run_in_place(op, context, what, work):
+    """``work(progress)`` in the calling thread (``execute()``: scripts, background mode) with the
+    window manager's progress bar. Returns its result, or None after reporting the error on
+    ``op``: an ``EpipoleError`` / ``SolverError`` by its message (it names the photo or point),
+    anything else as "the <what> failed unexpectedly" - a report, never a traceback."""
+    from .errors import EpipoleError
+
+    solver = _solver()
+    wm = context.window_manager
+    wm.progress_begin(0, 1000)
+    try:
+        return work(lambda fraction, _message="": wm.progress_update(int(1000 * fraction)))
+    except (EpipoleError, solver.SolverError) as exc:
+        op.report({"ERROR"}, str(exc))
+    except Exception as exc:  # noqa: BLE001 -- a report, never a traceback, for the artist
+        op.report({"ERROR"}, f"the {what} failed unexpectedly: {type(exc).__name__}: {exc}")
+    finally:
+        wm.progress_end()
+    return None
+
+
 class WorkerJob:
     """``work(progress, cancel) -> result`` in a daemon thread.
 

@@ -44,7 +44,7 @@ import numpy as np
 from mathutils import Matrix
 
 from .errors import EpipoleError
-from .jobs import ModalJobOperator, WorkerJob
+from .jobs import ModalJobOperator, WorkerJob, run_in_place
 
 IMAGE_NAME = "Epipole Panorama"
 WORLD_NAME = "Epipole Panorama World"
@@ -353,20 +353,8 @@ class EPIPOLE_OT_build_panorama(ModalJobOperator, bpy.types.Operator):
     job_verb = "building the panorama"
 
     def execute(self, context):
-        solver = _solver()
-        wm = context.window_manager
-        wm.progress_begin(0, 1000)
-        try:
-            result = compute_panorama(context, progress=lambda f, _m="": wm.progress_update(int(1000 * f)))
-        except (EpipoleError, solver.SolverError) as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        except Exception as exc:  # noqa: BLE001 -- a report, never a traceback, for the artist
-            self.report({"ERROR"}, f"building the panorama failed unexpectedly: {type(exc).__name__}: {exc}")
-            return {"CANCELLED"}
-        finally:
-            wm.progress_end()
-        return apply_panorama(self, context, result)
+        result = run_in_place(self, context, "panorama", lambda progress: compute_panorama(context, progress))
+        return {"CANCELLED"} if result is None else apply_panorama(self, context, result)
 
     # ---- modal path (UI only): solve and render in a worker thread, Esc cancels
 

@@ -28,17 +28,11 @@ import bpy
 from bpy.props import StringProperty
 
 from .errors import EpipoleError
-from .jobs import ModalJobOperator, WorkerJob
+from .jobs import ModalJobOperator, WorkerJob, run_in_place
 from .properties import MARK_FRAME
 
 POINT_CLOUD_NAME = "Epipole Point Cloud"
 POINT_NAME_ATTRIBUTE = "point_name"
-
-
-def _solver():
-    from .. import solver
-
-    return solver
 
 
 # --------------------------------------------------------------------------- point display
@@ -147,25 +141,13 @@ class EPIPOLE_OT_solve(ModalJobOperator, bpy.types.Operator):
     def execute(self, context):
         from . import bridge
 
-        solver = _solver()
-        wm = context.window_manager
         try:
             _precheck(context)
         except EpipoleError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        wm.progress_begin(0, 1000)
-        try:
-            result = bridge.solve_scene(context, progress=lambda f, _m="": wm.progress_update(int(1000 * f)))
-        except solver.SolverError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        except Exception as exc:  # noqa: BLE001 -- a report, never a traceback, for the artist
-            self.report({"ERROR"}, f"the solver failed unexpectedly: {type(exc).__name__}: {exc}")
-            return {"CANCELLED"}
-        finally:
-            wm.progress_end()
-        return _finish(self, context, result)
+        result = run_in_place(self, context, "solve", lambda progress: bridge.solve_scene(context, progress=progress))
+        return {"CANCELLED"} if result is None else _finish(self, context, result)
 
     # ---- modal path (UI only)
 

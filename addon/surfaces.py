@@ -36,7 +36,7 @@ import numpy as np
 from bpy.props import EnumProperty, IntProperty, StringProperty
 
 from .errors import EpipoleError
-from .jobs import ModalJobOperator, WorkerJob
+from .jobs import ModalJobOperator, WorkerJob, run_in_place
 
 MAX_TEXTURE = 8192
 # Tiles baked on this many threads (NumPy releases the GIL in its loops; the result does not
@@ -700,20 +700,11 @@ class EPIPOLE_OT_bake_texture(ModalJobOperator, bpy.types.Operator):
             return None
 
     def execute(self, context):
-        solver = _solver()
         plan = self._plan(context)
         if plan is None:
             return {"CANCELLED"}
-        wm = context.window_manager
-        wm.progress_begin(0, 1000)
-        try:
-            output = compute_bake(plan, self.mode, progress=lambda f, _m="": wm.progress_update(int(1000 * f)))
-        except solver.SolverError as exc:
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        finally:
-            wm.progress_end()
-        return apply_bake(self, context, plan, output)
+        output = run_in_place(self, context, "bake", lambda progress: compute_bake(plan, self.mode, progress))
+        return {"CANCELLED"} if output is None else apply_bake(self, context, plan, output)
 
     # ---- modal path (UI only): the bake runs in a worker thread, Esc cancels
 
