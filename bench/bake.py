@@ -71,11 +71,11 @@ import test_bake as scene  # noqa: E402
 DIST = (-0.05, 0.01)
 
 
-def render_convex(quads, cam, rows=250):
-    """Ray-cast a photo of a convex box ``quads`` in bands of rows (bounded memory at 12 MP).
+def render_quads(quads, cam, rows=250):
+    """Ray-cast a photo of closed boxes given as ``quads`` (outward ``eu x ev``), bounded memory at 12 MP.
 
     Each pixel centre's ray (through the lens distortion) is intersected with the planes of
-    the front-facing quads; on a convex body at most one of them contains the hit. Same
+    the front-facing quads and takes the nearest hit inside one (bands of ``rows`` rows). Same
     colours as ``test_bake.render`` (checked by ``--check-render``), ~10x faster.
     """
     img = np.empty((cam.height, cam.width, 3), dtype=np.float32)
@@ -93,13 +93,15 @@ def render_convex(quads, cam, rows=250):
         xn = cam.normalized_from_pixels(px)
         dirs = np.column_stack([xn, np.ones(len(xn))]) @ cam.R
         band = np.full((len(px), 3), scene.BACKGROUND)
+        nearest = np.full(len(px), np.inf)
         for k, c, eu, ev, n in front:
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = ((c - C) @ n) / (dirs @ n)
             P = C + t[:, None] * dirs - c
             a = P @ eu / (eu @ eu)
             b = P @ ev / (ev @ ev)
-            m = (t > 0) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1)
+            m = (t > 0) & (t < nearest) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1)
+            nearest[m] = t[m]
             band[m] = scene.quad_texture(k, a[m], b[m])
         img[r0:r1] = band.reshape(r1 - r0, cam.width, 3)
     return img
@@ -122,12 +124,20 @@ def timed_bake(V, F, UV, photos, size, tile, mode, workers, trace=False):
     return tex, cov, rep, seconds, peak
 
 
+def bench_scene(cams, occluder):
+    """The quads of the scene: the cube, and with ``occluder`` a small box on the way from
+    photo 0 to the cube (``test_bake.occluder_for``): it hides part of two cube faces in that
+    photo, so a bake that does not test visibility paints its red on them."""
+    return scene.CUBE + (scene.occluder_for(cams[0]) if occluder else [])
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--small", action="store_true", help="512^2 texture from 6 photos of 1200 x 900 (1 MP)")
     ap.add_argument("--tile", type=int, default=512)
     ap.add_argument("--no-cycles", action="store_true", help="ours only (no bpy needed)")
     ap.add_argument("--no-distortion", action="store_true", help="photos through an ideal lens")
+    ap.add_argument("--no-occluder", action="store_true", help="the cube alone (nothing to hide anything)")
     ap.add_argument("--check-render", action="store_true",
                     help="compare the fast renderer with test_bake.render on one 320 x 240 photo, then exit")
     args = ap.parse_args()
@@ -135,7 +145,8 @@ def main():
     if args.check_render:
         K = intrinsic_matrix(300.0, 300.0, 160.0, 120.0)
         cam = camera_looking_at([4.0, -3.0, 3.0], [0, 0, 0], K, dist=dist, width=320, height=240)
-        a, b = render_convex(scene.CUBE, cam), scene.render(scene.CUBE, cam)
+        quads = bench_scene([cam], not args.no_occluder)
+        a, b = render_quads(quads, cam), scene.render(quads, cam)
         print(f"fast renderer vs test_bake.render: max |diff| {np.abs(a - b).max():.3g}, "
               f"{np.count_nonzero(np.abs(a - b).max(axis=2) > 1e-5)} pixels differ")
         return
@@ -147,14 +158,16 @@ def main():
         el = np.radians(30.0)
         C = 6.0 * np.array([np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)])
         cams.append(camera_looking_at(C, [0, 0, 0], K, dist=dist, width=w, height=h))
+    quads = bench_scene(cams, not args.no_occluder)
     t0 = time.perf_counter()
-    photos = [(c, render_convex(scene.CUBE, c)) for c in cams]
-    print(f"rendered 6 photos of {w} x {h} (lens {dist or 'ideal'}) in {time.perf_counter() - t0:.1f} s")
-    V, F, UV = scene.build_mesh(scene.CUBE)
+    photos = [(c, render_quads(quads, c)) for c in cams]
+    print(f"rendered 6 photos of {w} x {h} (lens {dist or 'ideal'}, {len(quads)} quads) in "
+          f"{time.perf_counter() - t0:.1f} s")
+    V, F, UV = scene.build_mesh(quads)
     W = H = size
     scene.CELL = size // 4  # true_texture's 1-texel inset uses the cell size
-    truth, inside, q, _, _ = scene.true_texture(scene.CUBE, W, H)
-    inside &= q < 5  # the bottom face is seen by no photo
+    truth, inside, q, _, _ = scene.true_texture(quads, W, H)
+    inside &= (q % 6) != 5  # the bottom faces are seen by no photo
 
     # one-time imports the bake does lazily (SciPy's ndimage, the sampler): not bake work
     import scipy.ndimage  # noqa: F401
@@ -169,32 +182,44 @@ def main():
     rep_best = results[2][2]
     masks = [inside & (cov > 0) for _, cov, _, _, _ in results]
     rows = [(name, res[3], res[0]) for (name, _, _), res in zip(runs, results, strict=True)]
-    info = None
+    single = same = None
     if not args.no_cycles:
-        from bake_cycles import cycles_projection_bake
+        from bake_cycles import cycles_projection_bake, cycles_visibility_blend_bake
 
         face_photo = np.where(rep_best["best_photo"] >= 0, rep_best["best_photo"], 0)
-        cyc, info = cycles_projection_bake(V, F, UV, photos, (W, H), face_photo, margin=4, threads=2)
+        cyc, single = cycles_projection_bake(V, F, UV, photos, (W, H), face_photo, margin=4, threads=2)
         masks.append(inside & (cyc.max(axis=2) > 0))
-        rows.append(("Cycles projection, best photo per face", info["bake"], cyc))
+        rows.append(("Cycles projection, best photo per face", single["bake"], cyc))
+        cyc, same = cycles_visibility_blend_bake(V, F, UV, photos, (W, H), margin=4, threads=2)
+        masks.append(inside & (cyc.max(axis=2) > 0))
+        rows.append(("Cycles projectors, visibility blend", same["bake"], cyc))
     both = np.logical_and.reduce(masks)
 
     print(f"\nbake {W} x {H} from 6 x {w * h / 1e6:.1f} MP, tile {args.tile}; PSNR against the true texture over "
-          f"{both.sum()} texels covered by all ({both.sum() / inside.sum():.1%} of the seen faces' inner texels)")
-    print(f"{'':40s} {'time s':>7s} {'Cycles/this':>11s} {'PSNR dB':>8s}")
+          f"{both.sum()} texels covered by all ({both.sum() / inside.sum():.1%} of the seen faces' inner texels); "
+          "wrong: texels off by more than 0.1 in a channel")
+    print(f"{'':40s} {'time s':>7s} {'single/this':>11s} {'same/this':>9s} {'PSNR dB':>8s} {'wrong':>7s}")
     for name, sec, tex in rows:
-        ratio = f"{info['bake'] / sec:.2f}" if info is not None else "-"
-        print(f"{name:40s} {sec:7.2f} {ratio:>11s} {psnr(tex[both], truth[both]):8.1f}")
+        r1 = f"{single['bake'] / sec:.2f}" if single is not None else "-"
+        r2 = f"{same['bake'] / sec:.2f}" if same is not None else "-"
+        wrong = int(np.count_nonzero(np.abs(tex[both] - truth[both]).max(axis=1) > 0.1))
+        print(f"{name:40s} {sec:7.2f} {r1:>11s} {r2:>9s} {psnr(tex[both], truth[both]):8.1f} {wrong:7d}")
+    print("single = Cycles' one projection bake (no visibility test, no blending); same = Cycles doing the same "
+          "job as ours blend (projector lights: visibility by shadow rays, weights, blend; 2 bakes per photo)")
     out_mib = (W * H * 4 * 4) / 2**20
     print(f"peak memory of ours (blend, tracemalloc; output arrays {out_mib:.0f} MiB included, photos "
           f"{sum(p.nbytes for _, p in photos) / 2**20:.0f} MiB not): 1 thread {peaks[1] / 2**20:.0f} MiB, "
           f"2 threads {peaks[2] / 2**20:.0f} MiB")
     print(f"ours best: {rep_best['fallback_texels']} texels fell back to blending")
-    if info is not None:
-        print(f"Cycles: {len(info['calls'])} bake calls of {', '.join(f'{t:.2f}' for t in info['calls'])} s "
-              f"(the fastest is in the table); peak memory Blender {info['blender_peak_mib']:.0f} MiB, "
-              f"Cycles device {info['cycles_peak_mib']:.0f} MiB; not timed: setup {info['setup']:.1f} s, "
-              f"readback {info['readback']:.2f} s")
+    if single is not None:
+        print(f"Cycles single: {len(single['calls'])} bake calls of {', '.join(f'{t:.2f}' for t in single['calls'])} s "
+              f"(the fastest is in the table); peak memory Blender {single['blender_peak_mib']:.0f} MiB, "
+              f"Cycles device {single['cycles_peak_mib']:.0f} MiB; not timed: setup {single['setup']:.1f} s, "
+              f"readback {single['readback']:.2f} s")
+        print(f"Cycles same job: {len(same['calls'])} bake calls, {sum(same['calls']):.2f} s of "
+              f"{same['bake']:.2f} s (the rest: read-backs and sums); peak memory Blender "
+              f"{same['blender_peak_mib']:.0f} MiB, Cycles device {same['cycles_peak_mib']:.0f} MiB; "
+              f"not timed: setup {same['setup']:.1f} s")
 
 
 if __name__ == "__main__":

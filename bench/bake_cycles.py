@@ -78,6 +78,46 @@ class _Nodes:
         return self.op("DIVIDE", a, b)
 
 
+def _image_uv(n, x, y, cam, w, h):
+    """Math-node outputs ``(U, V)``: the image UV of normalised camera coordinates ``(x, y)``
+    (the solver frame) through ``cam``'s Brown-Conrady lens (``Camera.pixels_from_normalized``)
+    and ``K``: ``U = u / w``, ``V = 1 - v / h`` (Blender images store the bottom row first)."""
+    k1, k2, p1, p2, k3 = full_coefficients(cam.dist)
+    if cam.dist:
+        r2 = n.add(n.mul(x, x), n.mul(y, y))
+        radial = n.add(1.0, n.mul(r2, n.add(k1, n.mul(r2, n.add(k2, n.mul(r2, k3))))))
+        xy = n.mul(x, y)
+        xd = n.add(n.add(n.mul(x, radial), n.mul(xy, 2.0 * p1)), n.mul(n.add(r2, n.mul(n.mul(x, x), 2.0)), p2))
+        yd = n.add(n.add(n.mul(y, radial), n.mul(n.add(r2, n.mul(n.mul(y, y), 2.0)), p1)), n.mul(xy, 2.0 * p2))
+    else:
+        xd, yd = x, y
+    K = cam.K
+    u = n.add(n.add(n.mul(xd, K[0, 0] / w), n.mul(yd, K[0, 1] / w)), K[0, 2] / w)
+    v = n.add(n.mul(yd, -K[1, 1] / h), 1.0 - K[1, 2] / h)  # V = 1 - (fy yd + cy) / h
+    return u, v
+
+
+def _photo_lookup(tree, u, v, image):
+    """Image Texture node (Linear, Clip: black outside the photo) at ``(U, V)``: its colour output."""
+    comb = tree.nodes.new("ShaderNodeCombineXYZ")
+    tree.links.new(u, comb.inputs[0])
+    tree.links.new(v, comb.inputs[1])
+    tex = tree.nodes.new("ShaderNodeTexImage")
+    tex.image = image
+    tex.interpolation = "Linear"
+    tex.extension = "CLIP"
+    tree.links.new(comb.outputs[0], tex.inputs["Vector"])
+    return tex.outputs["Color"]
+
+
+def _bake_target_node(tree, target):
+    """The bake target: an unconnected, active Image Texture node."""
+    bake_node = tree.nodes.new("ShaderNodeTexImage")
+    bake_node.image = target
+    tree.nodes.active = bake_node
+    bake_node.select = True
+
+
 def _projection_material(name, cam, image, target, empty):
     """Emission material: colour of ``image`` at the projection of the shading point by ``cam``."""
     import bpy
@@ -93,39 +133,69 @@ def _projection_material(name, cam, image, target, empty):
     tree.links.new(coord.outputs["Object"], sep.inputs[0])
     xb, yb, zb = sep.outputs[0], sep.outputs[1], sep.outputs[2]
     # solver camera frame (x, y, z) = Blender camera frame (x, -y, -z)
-    x = n.div(xb, n.mul(zb, -1.0))
-    y = n.div(yb, zb)
-    k1, k2, p1, p2, k3 = full_coefficients(cam.dist)
-    if cam.dist:
-        r2 = n.add(n.mul(x, x), n.mul(y, y))
-        radial = n.add(1.0, n.mul(r2, n.add(k1, n.mul(r2, n.add(k2, n.mul(r2, k3))))))
-        xy = n.mul(x, y)
-        xd = n.add(n.add(n.mul(x, radial), n.mul(xy, 2.0 * p1)), n.mul(n.add(r2, n.mul(n.mul(x, x), 2.0)), p2))
-        yd = n.add(n.add(n.mul(y, radial), n.mul(n.add(r2, n.mul(n.mul(y, y), 2.0)), p1)), n.mul(xy, 2.0 * p2))
-    else:
-        xd, yd = x, y
-    K, w, h = cam.K, image.size[0], image.size[1]
-    u = n.add(n.add(n.mul(xd, K[0, 0] / w), n.mul(yd, K[0, 1] / w)), K[0, 2] / w)
-    v = n.add(n.mul(yd, -K[1, 1] / h), 1.0 - K[1, 2] / h)  # V = 1 - (fy yd + cy) / h
-    comb = tree.nodes.new("ShaderNodeCombineXYZ")
-    tree.links.new(u, comb.inputs[0])
-    tree.links.new(v, comb.inputs[1])
-    tex = tree.nodes.new("ShaderNodeTexImage")
-    tex.image = image
-    tex.interpolation = "Linear"
-    tex.extension = "CLIP"
-    tree.links.new(comb.outputs[0], tex.inputs["Vector"])
+    u, v = _image_uv(n, n.div(xb, n.mul(zb, -1.0)), n.div(yb, zb), cam, *image.size)
     emit = tree.nodes.new("ShaderNodeEmission")
     emit.inputs["Strength"].default_value = 1.0
-    tree.links.new(tex.outputs["Color"], emit.inputs["Color"])
+    tree.links.new(_photo_lookup(tree, u, v, image), emit.inputs["Color"])
     out = tree.nodes.new("ShaderNodeOutputMaterial")
     tree.links.new(emit.outputs[0], out.inputs["Surface"])
-    # the bake target: an unconnected, active Image Texture node
-    bake_node = tree.nodes.new("ShaderNodeTexImage")
-    bake_node.image = target
-    tree.nodes.active = bake_node
-    bake_node.select = True
+    _bake_target_node(tree, target)
     return mat
+
+
+def _projector_light(name, cam, image, strength, border_px=4.0):
+    """A point light at ``cam``'s centre that projects ``image`` the way ``cam`` saw it.
+
+    The light's Texture Coordinate ``Normal`` is the world direction of the light ray (Cycles
+    does not rotate it with the light); three dot products with the rows of ``R`` give the
+    solver camera frame, then the same lens and ``K`` as the photo. Rays behind the camera
+    (``z <= 0``) emit nothing, and neither do rays outside the photo (Clip extension). With
+    ``image=None`` the light emits white inside the photo's frame: the weight-only bake. Both
+    fade to 0 over ``border_px`` pixels at the photo's border, like ours.
+    """
+    import bpy
+
+    light = bpy.data.lights.new(name, "POINT")
+    light.shadow_soft_size = 0.0  # a point: one exact shadow ray per texel, no noise at 1 sample
+    light.use_soft_falloff = False
+    light.energy = strength
+    light.use_nodes = True
+    tree = light.node_tree
+    tree.nodes.clear()
+    n = _Nodes(tree)
+    coord = tree.nodes.new("ShaderNodeTexCoord")
+    rows = []
+    for k in range(3):
+        dot = tree.nodes.new("ShaderNodeVectorMath")
+        dot.operation = "DOT_PRODUCT"
+        tree.links.new(coord.outputs["Normal"], dot.inputs[0])
+        dot.inputs[1].default_value = [float(c) for c in cam.R[k]]
+        rows.append(dot.outputs["Value"])
+    xc, yc, zc = rows
+    front = n.op("GREATER_THAN", zc, 0.0)
+    u, v = _image_uv(n, n.div(xc, zc), n.div(yc, zc), cam, cam.width, cam.height)
+    # the weight's border feather, as ours (bake._weights): 0 beyond half a pixel from the
+    # photo's border, ramping to 1 over border_px pixels; both bakes of a photo use it (a Linear
+    # lookup alone would also light half a pixel beyond the border, where the weight is 0)
+    w, h = cam.width, cam.height
+    border = n.op("MINIMUM", n.op("MINIMUM", n.mul(u, w), n.add(w, n.mul(u, -w))),
+                  n.op("MINIMUM", n.mul(v, h), n.add(h, n.mul(v, -h))))
+    inside = n.mul(n.add(border, -0.5), 1.0 / border_px)
+    inside.node.use_clamp = True
+    if image is not None:
+        mix = tree.nodes.new("ShaderNodeVectorMath")
+        mix.operation = "SCALE"
+        tree.links.new(_photo_lookup(tree, u, v, image), mix.inputs[0])
+        tree.links.new(inside, mix.inputs["Scale"])
+        colour = mix.outputs["Vector"]
+    else:
+        colour = inside
+    emit = tree.nodes.new("ShaderNodeEmission")
+    tree.links.new(colour, emit.inputs["Color"])
+    tree.links.new(front, emit.inputs["Strength"])
+    out = tree.nodes.new("ShaderNodeOutputLight")
+    tree.links.new(emit.outputs[0], out.inputs["Surface"])
+    return light
 
 
 def _float_image(name, pixels_rgb):
@@ -140,6 +210,67 @@ def _float_image(name, pixels_rgb):
     img.pixels.foreach_set(rgba.ravel())
     del rgba
     return img
+
+
+def _mesh_object(scene, vertices, faces, uvs):
+    """The benchmark mesh as one selected, active object (per-corner UVs as given)."""
+    import bpy
+
+    mesh = bpy.data.meshes.new("bench_mesh")
+    mesh.from_pydata(np.asarray(vertices).tolist(), [], np.asarray(faces).tolist())
+    mesh.update()
+    uv_layer = mesh.uv_layers.new(name="UVMap")
+    # from_pydata keeps the face order and the corner order, so loop k is corner k % 3 of face k // 3
+    uv_layer.data.foreach_set("uv", np.asarray(uvs, dtype=np.float32).ravel())
+    obj = bpy.data.objects.new("bench_object", mesh)
+    scene.collection.objects.link(obj)
+    return obj
+
+
+def _prepare_bake(scene, obj, margin):
+    import bpy
+
+    bpy.context.view_layer.update()
+    for o in scene.objects:
+        o.select_set(False)
+    obj.select_set(True)
+    bpy.context.view_layer.objects.active = obj
+    bake = scene.render.bake
+    bake.margin = margin
+    bake.margin_type = "EXTEND"
+    bake.use_clear = True
+    bake.target = "IMAGE_TEXTURES"
+
+
+def _bake_call(margin, **kwargs):
+    """One ``bpy.ops.object.bake`` call: ``(seconds, Cycles' stdout)``."""
+    import bpy
+
+    try:
+        with _captured_stdout() as out:
+            t0 = time.perf_counter()
+            bpy.ops.object.bake(margin=margin, margin_type="EXTEND", use_clear=True, **kwargs)
+            seconds = time.perf_counter() - t0
+    except Exception:
+        sys.stderr.write(out["text"])
+        raise
+    return seconds, out["text"]
+
+
+def _peaks(log):
+    # Blender's status lines: "Mem:<MB>M (Peak <MB>M)" of Blender's allocator (its copies of the
+    # photos included), "Mem:<MB>M, Peak:<MB>M" of Cycles' device memory (images, BVH, buffers)
+    blender_peak = max((float(m) for m in re.findall(r"\(Peak ([0-9.]+)M\)", log)), default=float("nan"))
+    cycles_peak = max((float(m) for m in re.findall(r"Peak:([0-9.]+)M", log)), default=float("nan"))
+    return {"blender_peak_mib": blender_peak, "cycles_peak_mib": cycles_peak}
+
+
+def _read_image(image):
+    """``(H, W, 3)`` float32, top row first, of a Blender float image."""
+    W, H = image.size
+    buf = np.empty(W * H * 4, dtype=np.float32)
+    image.pixels.foreach_get(buf)
+    return buf.reshape(H, W, 4)[::-1, :, :3].copy()
 
 
 def cycles_projection_bake(vertices, faces, uvs, photos, size, face_photo, *, margin=4, threads=2, calls=2):
@@ -161,14 +292,8 @@ def cycles_projection_bake(vertices, faces, uvs, photos, size, face_photo, *, ma
     scene = _reset_scene(threads)
     target = bpy.data.images.new("baked", W, H, alpha=False, float_buffer=True)
     target.colorspace_settings.name = "Non-Color"
-    mesh = bpy.data.meshes.new("bench_mesh")
-    mesh.from_pydata(np.asarray(vertices).tolist(), [], np.asarray(faces).tolist())
-    mesh.update()
-    uv_layer = mesh.uv_layers.new(name="UVMap")
-    # from_pydata keeps the face order and the corner order, so loop k is corner k % 3 of face k // 3
-    uv_layer.data.foreach_set("uv", np.asarray(uvs, dtype=np.float32).ravel())
-    obj = bpy.data.objects.new("bench_object", mesh)
-    scene.collection.objects.link(obj)
+    obj = _mesh_object(scene, vertices, faces, uvs)
+    mesh = obj.data
     for j, (cam, pixels) in enumerate(photos):
         empty = bpy.data.objects.new(f"camera_{j}", None)
         loc, rot = blender_pose_from_camera(cam)
@@ -178,39 +303,102 @@ def cycles_projection_bake(vertices, faces, uvs, photos, size, face_photo, *, ma
         mesh.materials.append(_projection_material(f"project_{j}", cam, image, target, empty))
     mesh.polygons.foreach_set("material_index", np.asarray(face_photo, dtype=np.int32))
     mesh.update()
-    bpy.context.view_layer.update()
-    for o in scene.objects:
-        o.select_set(False)
-    obj.select_set(True)
-    bpy.context.view_layer.objects.active = obj
-    bake = scene.render.bake
-    bake.margin = margin
-    bake.margin_type = "EXTEND"
-    bake.use_clear = True
-    bake.target = "IMAGE_TEXTURES"
+    _prepare_bake(scene, obj, margin)
     setup = time.perf_counter() - t0
     seconds, log = [], ""
     for _ in range(calls):
-        try:
-            with _captured_stdout() as out:
-                t0 = time.perf_counter()
-                bpy.ops.object.bake(type="EMIT", margin=margin, margin_type="EXTEND", use_clear=True)
-                seconds.append(time.perf_counter() - t0)
-        except Exception:
-            sys.stderr.write(out["text"])
-            raise
-        log += out["text"]
-    # Blender's status lines: "Mem:<MB>M (Peak <MB>M)" of Blender's allocator (its copies of the
-    # photos included), "Mem:<MB>M, Peak:<MB>M" of Cycles' device memory (images, BVH, buffers)
-    blender_peak = max((float(m) for m in re.findall(r"\(Peak ([0-9.]+)M\)", log)), default=float("nan"))
-    cycles_peak = max((float(m) for m in re.findall(r"Peak:([0-9.]+)M", log)), default=float("nan"))
+        sec, text = _bake_call(margin, type="EMIT")
+        seconds.append(sec)
+        log += text
     t0 = time.perf_counter()
-    buf = np.empty(W * H * 4, dtype=np.float32)
-    target.pixels.foreach_get(buf)
-    texture = buf.reshape(H, W, 4)[::-1, :, :3].copy()
+    texture = _read_image(target)
     readback = time.perf_counter() - t0
-    return texture, {"setup": setup, "bake": min(seconds), "calls": seconds, "readback": readback,
-                     "blender_peak_mib": blender_peak, "cycles_peak_mib": cycles_peak}
+    return texture, {"setup": setup, "bake": min(seconds), "calls": seconds, "readback": readback, **_peaks(log)}
+
+
+def cycles_visibility_blend_bake(vertices, faces, uvs, photos, size, *, margin=4, threads=2, strength=1000.0,
+                                 layers=False):
+    """The same job as ``bake_texture(mode="blend")`` done with Cycles: visibility and weights.
+
+    Cycles has no shader node that tests whether a surface point is visible from a point, but a
+    light's shadow ray is exactly that test. So every photo becomes a *projector*: a point light
+    at its camera centre (radius 0: one exact shadow ray per texel, so one sample is noise-free)
+    whose emission is the photo projected through the camera (:func:`_projector_light`, same
+    lens and ``K`` as the photo). A white diffuse mesh baked with ``type='DIFFUSE'``,
+    ``pass_filter={'DIRECT'}`` (irradiance, without the albedo) from that light alone gives per
+    texel ``A_j = c_j * w_j`` with ``c_j`` the photo's colour and ``w_j = visible * cos(theta) /
+    d^2`` (view angle and distance, zero for faces turned away and outside the photo); a second
+    bake with the light emitting white inside the photo's frame gives ``B_j = w_j``. The
+    texture is ``sum_j A_j / sum_j B_j`` where ``sum_j B_j > 0`` (black elsewhere): 2 bakes per
+    photo, each a full Cycles session (sync, BVH, the one photo the light uses, kernels,
+    margin). Ours weights by ``cos(theta) min(1, footprint) feather`` instead of ``cos / d^2``,
+    which changes which photo dominates a texel but not what a texel's colour is made of.
+
+    Returns ``(texture (H, W, 3) float32 top row first, info)``: ``bake`` is the whole job in
+    seconds (every bake call, the read-backs and the NumPy sums: what it takes to get the
+    texture), ``calls`` the bake calls, ``setup`` (scene, lights, images; not timed as the
+    bake) and the peak memory of :func:`cycles_projection_bake`; with ``layers``, also
+    ``A`` and ``B``, the per-photo bakes.
+    """
+    import bpy
+
+    W, H = size
+    t0 = time.perf_counter()
+    scene = _reset_scene(threads)
+    world = bpy.data.worlds.new("black")
+    world.color = (0.0, 0.0, 0.0)
+    scene.world = world  # no light but the projector
+    # no Russian roulette on weak light samples (its default 0.01 skips shadow rays at random on
+    # faces seen obliquely: unbiased, but noise at one sample)
+    scene.cycles.light_sampling_threshold = 0.0
+    target = bpy.data.images.new("baked", W, H, alpha=False, float_buffer=True)
+    target.colorspace_settings.name = "Non-Color"
+    obj = _mesh_object(scene, vertices, faces, uvs)
+    mat = bpy.data.materials.new("white_diffuse")
+    mat.use_nodes = True
+    tree = mat.node_tree
+    tree.nodes.clear()
+    diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
+    diffuse.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    out = tree.nodes.new("ShaderNodeOutputMaterial")
+    tree.links.new(diffuse.outputs[0], out.inputs["Surface"])
+    _bake_target_node(tree, target)
+    obj.data.materials.append(mat)
+    projectors = []
+    for j, (cam, pixels) in enumerate(photos):
+        pair = []
+        for kind, image in (("colour", _float_image(f"photo_{j}", pixels)), ("weight", None)):
+            light_obj = bpy.data.objects.new(f"{kind}_{j}", _projector_light(f"{kind}_{j}", cam, image, strength))
+            light_obj.location = [float(c) for c in cam.center]
+            light_obj.hide_render = True
+            scene.collection.objects.link(light_obj)
+            pair.append(light_obj)
+        projectors.append(pair)
+    _prepare_bake(scene, obj, margin)
+    setup = time.perf_counter() - t0
+    acc = np.zeros((H, W, 3), dtype=np.float32)
+    wsum = np.zeros((H, W), dtype=np.float32)
+    seconds, log, info_layers = [], "", {}
+    t_job = time.perf_counter()
+    for colour_light, weight_light in projectors:
+        for light_obj in (colour_light, weight_light):
+            light_obj.hide_render = False
+            sec, text = _bake_call(margin, type="DIFFUSE", pass_filter={"DIRECT"})
+            light_obj.hide_render = True
+            seconds.append(sec)
+            log += text
+            baked = _read_image(target)
+            if layers:
+                info_layers.setdefault("A" if light_obj is colour_light else "B", []).append(baked)
+            if light_obj is colour_light:
+                acc += baked
+            else:
+                wsum += baked[..., 0]
+    seen = wsum > 0
+    texture = np.zeros((H, W, 3), dtype=np.float32)
+    texture[seen] = acc[seen] / wsum[seen][:, None]
+    job = time.perf_counter() - t_job
+    return texture, {"setup": setup, "bake": job, "calls": seconds, **_peaks(log), **info_layers}
 
 
 @contextlib.contextmanager

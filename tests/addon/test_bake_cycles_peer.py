@@ -1,0 +1,53 @@
+"""The Cycles peers of ``bench/bake.py`` (issue 5, section 2) checked against the true texture.
+
+The benchmark times ours against two Cycles bakes (``bench/bake_cycles.py``); a ratio means
+something only if the peers do what they claim. On the benchmark's scene at a small size (the
+textured cube with a red box between photo 0 and the cube; 6 photos of 320 x 240, 256^2):
+
+* ``cycles_visibility_blend_bake`` (projector lights: visibility by shadow rays, weights,
+  blend) reproduces the true texture (measured 35.8 dB; ours 41.6 dB) and puts none of the
+  box's red on the cube;
+* the plain projection bake, every face from photo 0, paints the box's red on the cube
+  (measured 8173 texels): the visibility test of the first is real, not a property of the scene.
+
+The bakes reset Blender to factory settings, so they run in a subprocess
+(``blender_scripts/bake_cycles_peer.py``). Blender 4.5 only: the benchmark runs on 4.5
+(``make bench-bake``); in 5.0 a point light's texture coordinates changed (the projector lit
+faces turned away from it, 13 dB), which the peer does not handle yet.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from addon_helpers import REPO_ROOT, SCRIPTS, SUBPROCESS_TIMEOUT_S
+
+
+@pytest.fixture(scope="module")
+def peer(bpy, tmp_path_factory):
+    if bpy.app.version >= (5, 0, 0):
+        pytest.skip("the Cycles projector-light peer is built for Blender 4.5, the benchmark's version")
+    user = tmp_path_factory.mktemp("blender-user")
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(user), "PYTHONDONTWRITEBYTECODE": "1"}
+    proc = subprocess.run([sys.executable, str(SCRIPTS / "bake_cycles_peer.py")], capture_output=True, text=True,
+                          env=env, cwd=REPO_ROOT, timeout=SUBPROCESS_TIMEOUT_S)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))
+    return json.loads(line[len("RESULT "):])
+
+
+def test_cycles_same_job_bake_matches_the_true_texture(peer):
+    same = peer["same"]
+    assert peer["bake_calls"] == 12  # two per photo
+    assert same["covered"] >= 0.99 * peer["texels"]
+    assert same["psnr"] >= 33.0, same
+    assert same["red_on_cube"] == 0, "the shadow rays did not hide the red box from the cube"
+    # ours is at least as good on the same texels (the benchmark's quality condition)
+    assert peer["ours"]["psnr"] >= same["psnr"]
+    assert peer["ours"]["red_on_cube"] == 0
+
+
+def test_projection_without_visibility_paints_the_occluder(peer):
+    assert peer["photo0"]["red_on_cube"] > 1000, peer["photo0"]
