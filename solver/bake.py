@@ -42,6 +42,7 @@ import time
 
 import numpy as np
 
+from .distortion import full_coefficients
 from .errors import Cancelled, InvalidInput, NotEnoughData
 from .raster import DEFAULT_BUDGET, depth_buffer, first_per_pixel, rasterize
 from .validation import as_points
@@ -50,17 +51,27 @@ NEAR_FRACTION = 1e-6  # depth below this fraction of the scene size counts as "b
 
 
 class _PhotoData:
-    """Per-photo state of a bake: camera, image and eroded depth buffer."""
+    """Per-photo state of a bake: camera, image, eroded depth buffer, and the float32 constants
+    of the texel projection (:func:`_weights`)."""
 
-    __slots__ = ("camera", "image", "width", "height", "buffer", "sx", "sy", "center")
+    __slots__ = ("camera", "image", "width", "height", "buffer", "sx", "sy", "center", "R32", "t32", "lens",
+                 "fx", "fy", "skew", "cx", "cy", "plane")
 
     def __init__(self, camera, image, buffer, sx, sy):
         self.camera = camera
         self.image = image
         self.height, self.width = image.shape[:2]
-        self.buffer = buffer
+        self.buffer = np.asarray(buffer, dtype=np.float32)
         self.sx, self.sy = sx, sy
         self.center = camera.center
+        self.R32 = np.asarray(camera.R, dtype=np.float32)
+        self.t32 = np.asarray(camera.t, dtype=np.float32)[:, None]
+        coeffs = [float(c) for c in full_coefficients(camera.dist)]
+        self.lens = coeffs if any(coeffs) else None  # (k1, k2, p1, p2, k3)
+        K = camera.K
+        self.fx, self.fy, self.skew, self.cx, self.cy = (float(K[0, 0]), float(K[1, 1]), float(K[0, 1]),
+                                                         float(K[0, 2]), float(K[1, 2]))
+        self.plane = None  # (F,) float32 n_f . (C - X): the distance of the camera from each face's plane
 
 
 def _check_photos(photos, func):
@@ -144,8 +155,9 @@ def _clipped_triangles(cam, Xc, faces, near, width, height):
     return px, P[..., 2]
 
 
-def _depth_buffers(vertices, faces, images, depth_resolution, near):
-    """One eroded depth buffer per photo at ``depth_resolution`` pixels on the long side.
+def _depth_buffers(vertices, faces, images, depth_resolution, near, pool=None):
+    """One eroded depth buffer per photo at ``depth_resolution`` pixels on the long side
+    (the photos on ``pool``'s threads when given).
 
     The buffer is eroded (3 x 3 minimum) so that a texel near an occluding edge, where the
     coarse buffer cannot say which side it is on, is treated as hidden rather than painted with
@@ -153,8 +165,8 @@ def _depth_buffers(vertices, faces, images, depth_resolution, near):
     """
     from scipy.ndimage import minimum_filter
 
-    out = []
-    for cam, img in images:
+    def one(photo):
+        cam, img = photo
         h, w = img.shape[:2]
         scale = min(1.0, depth_resolution / max(w, h))
         bw, bh = max(1, int(round(w * scale))), max(1, int(round(h * scale)))
@@ -170,8 +182,9 @@ def _depth_buffers(vertices, faces, images, depth_resolution, near):
             clip_xy, clip_z = _clipped_triangles(cam, Xc, faces[crossing], near, w, h)
             tri_xy, tri_depth = np.concatenate([tri_xy, clip_xy]), np.concatenate([tri_depth, clip_z])
         buf = depth_buffer(tri_xy * np.array([sx, sy]), tri_depth, bw, bh)
-        out.append(_PhotoData(cam, img, minimum_filter(buf, size=3, mode="nearest"), sx, sy))
-    return out
+        return _PhotoData(cam, img, minimum_filter(buf, size=3, mode="nearest"), sx, sy)
+
+    return list(pool.map(one, images) if pool is not None and len(images) > 1 else map(one, images))
 
 
 def _highest_face_per_texel(pix, face, n_pix):
@@ -190,35 +203,84 @@ def _highest_face_per_texel(pix, face, n_pix):
     return owner[owner >= 0]
 
 
-def _weights(photo, X, normals, texel_area, near, depth_tolerance, min_cos, border_px):
-    """Weights ``(n,)`` and pixels ``(n, 2)`` of points ``X (n, 3)`` in one photo (module doc)."""
-    cam = photo.camera
-    z, px = _project(cam, X, near)
-    view = photo.center - X
-    dist = np.sqrt(np.einsum("ij,ij->i", view, view))
-    cos = np.einsum("ij,ij->i", normals, view) / np.maximum(dist, 1e-300)
-    with np.errstate(invalid="ignore"):
-        border = np.minimum(np.minimum(px[:, 0], photo.width - px[:, 0]), np.minimum(px[:, 1], photo.height - px[:, 1]))
-        ok = np.isfinite(border) & (border > 0.5) & (cos >= min_cos)
-    w = np.zeros(len(X))
-    if not ok.any():
-        return w, px
+def _weights(photo, X, f, texel_area, near, depth_tolerance, min_cos, border_px):
+    """Weights ``(n,)`` and pixels ``u, v (n,)`` (float32) of points ``X (n, 3)`` float32 of
+    faces ``f (n,)`` in one photo (module docstring).
+
+    Float32 throughout (a 12 MP photo's pixel coordinates keep ~2e-4 px; depth is compared
+    with a relative slack of ``depth_tolerance``): half the memory traffic of float64. The
+    projection is :meth:`Camera.pixels_from_normalized` written out on the rows of ``R X^T``
+    (contiguous, no column views). On a planar face ``n . (C - X)`` is the same at every point
+    (``photo.plane``), so ``cos(theta)`` is that over the distance ``|X_c|``.
+    """
+    n = len(X)
+    w = np.zeros(n, dtype=np.float32)
+    Xc = photo.R32 @ X.T  # (3, n)
+    Xc += photo.t32
+    x, y, z = Xc
+    front = z > near
+    inv_z = np.divide(1.0, z, out=np.full(n, np.nan, dtype=np.float32), where=front)
+    xn = x * inv_z
+    yn = y * inv_z
+    if photo.lens is not None:
+        k1, k2, p1, p2, k3 = photo.lens
+        r2 = xn * xn
+        r2 += yn * yn
+        radial = r2 * np.float32(k3)
+        radial += np.float32(k2)
+        radial *= r2
+        radial += np.float32(k1)
+        radial *= r2
+        radial += np.float32(1.0)
+        xy2 = xn * yn
+        xy2 *= np.float32(2.0)
+        xd = xn * radial
+        yd = yn * radial
+        if p1 or p2:
+            xd += np.float32(p1) * xy2 + np.float32(p2) * (r2 + np.float32(2.0) * xn * xn)
+            yd += np.float32(p1) * (r2 + np.float32(2.0) * yn * yn) + np.float32(p2) * xy2
+    else:
+        xd, yd = xn, yn
+    u = xd * np.float32(photo.fx)
+    if photo.skew:
+        u += np.float32(photo.skew) * yd
+    u += np.float32(photo.cx)
+    v = yd * np.float32(photo.fy)
+    v += np.float32(photo.cy)
+    dist2 = x * x
+    dist2 += y * y
+    dist2 += z * z
+    cos = photo.plane[f] / np.sqrt(dist2)
+    border = np.minimum(np.minimum(u, photo.width - u), np.minimum(v, photo.height - v))
+    ok = (border > 0.5) & (cos >= min_cos)  # NaN (behind the camera) compares false
     idx = np.flatnonzero(ok)
-    bx = np.clip((px[idx, 0] * photo.sx).astype(np.int64), 0, photo.buffer.shape[1] - 1)
-    by = np.clip((px[idx, 1] * photo.sy).astype(np.int64), 0, photo.buffer.shape[0] - 1)
+    if idx.size == 0:
+        return w, u, v
+    bh, bw = photo.buffer.shape
+    bx = np.clip((u[idx] * np.float32(photo.sx)).astype(np.intp), 0, bw - 1)
+    by = np.clip((v[idx] * np.float32(photo.sy)).astype(np.intp), 0, bh - 1)
+    by *= bw
+    by += bx
     # slope-scaled slack (as in shadow mapping): across one buffer pixel a surface seen at
     # incidence alpha changes depth by about z tan(alpha) / (f sx); the buffer is eroded by one
     # pixel, so a surface seen obliquely (a floor) would otherwise hide itself
     c = cos[idx]
+    zi = z[idx]
     tan = np.sqrt(np.maximum(1.0 - c * c, 0.0)) / c
-    slack = depth_tolerance + 2.0 * tan / (cam.K[0, 0] * photo.sx)
-    visible = z[idx] <= photo.buffer[by, bx] + z[idx] * slack
+    slack = tan * np.float32(2.0 / (photo.fx * photo.sx))
+    slack += np.float32(depth_tolerance)
+    slack *= zi
+    slack += photo.buffer.reshape(-1).take(by)
+    visible = zi <= slack
     idx = idx[visible]
-    c = cos[idx]
-    footprint = c * cam.K[0, 0] * cam.K[1, 1] * texel_area[idx] / z[idx] ** 2
-    feather = np.clip((border[idx] - 0.5) / max(border_px, 1e-9), 0.0, 1.0) if border_px > 0 else 1.0
-    w[idx] = c * np.minimum(1.0, footprint) * feather
-    return w, px
+    c = c[visible]
+    zi = zi[visible]
+    footprint = c * np.float32(photo.fx * photo.fy) * texel_area[f[idx]] / (zi * zi)
+    wi = c * np.minimum(footprint, np.float32(1.0))
+    if border_px > 0:
+        wi *= np.clip((border[idx] - np.float32(0.5)) / np.float32(max(border_px, 1e-9)), 0.0, 1.0)
+    w[idx] = wi
+    return w, u, v
 
 
 def pad_seams(texture, filled, pixels=4):
@@ -339,7 +401,6 @@ def bake_texture(
     if workers < 1:
         raise InvalidInput(f"{func}: workers must be >= 1, got {workers}")
     images, C = _check_photos(photos, func)
-    M = len(images)
 
     scene = float(np.max(np.ptp(V, axis=0))) or 1.0
     near = NEAR_FRACTION * scene
@@ -363,24 +424,52 @@ def bake_texture(
             raise Cancelled(f"{func}: cancelled by the caller")
 
     report_progress(0.0, "depth buffers")
-    data = _depth_buffers(V, faces, images, depth_resolution, near)
-    check_cancel()
+    pool = None
+    if workers > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        # NumPy releases the GIL in its array loops, so tiles (and the depth buffers) overlap
+        # well on threads; the callbacks (progress, cancel) stay on the calling thread
+        # (Blender's API is not thread-safe)
+        pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="bake_texture")
+    try:
+        data = _depth_buffers(V, faces, images, depth_resolution, near, pool)
+        check_cancel()
+        return _bake_tiles(V, faces, tri3d, normals, degenerate, texel_area, tri_uv_live, data, (W, H), C, mode,
+                           tile, padding, near, depth_tolerance, min_cos, border_px, neutral, batch, pool,
+                           report_progress, check_cancel, t_start)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _bake_tiles(V, faces, tri3d, normals, degenerate, texel_area, tri_uv_live, data, size, C, mode, tile, padding,
+                near, depth_tolerance, min_cos, border_px, neutral, batch, pool, report_progress, check_cancel,
+                t_start):
+    """The tiles of :func:`bake_texture` (its arguments, checked), then seam padding and the report."""
+    W, H = size
+    F, M = len(faces), len(data)
     weight_args = (near, depth_tolerance, min_cos, border_px)
-    # (M, F): faces whose plane faces photo j. On a planar face normal . (C - X) is the same
-    # at every point, so with min_cos > 0 a face behind it has weight 0 at every texel and
-    # its texels need not be projected into that photo at all (a cube: half the work).
+    for photo in data:
+        # n . (C - X), the same at every point of a planar face: the cos(theta) numerator
+        photo.plane = np.einsum("fd,fd->f", normals, photo.center - tri3d[:, 0]).astype(np.float32)
+    # (M, F): faces whose plane faces photo j. With min_cos > 0 a face behind it has weight 0
+    # at every texel and its texels need not be projected into that photo at all (a cube:
+    # half the work).
     if min_cos > 0:
-        facing = np.stack([(np.einsum("fd,fkd->fk", normals, p.center - tri3d) > 0).any(axis=1) for p in data])
+        facing = np.stack([p.plane > 0 for p in data])
     else:
         facing = np.ones((M, F), dtype=bool)
+    tri3d32 = tri3d.astype(np.float32)
+    texel_area32 = texel_area.astype(np.float32)
 
     best = None
     if mode == "best":
         # per face and photo: the mean weight at the centroid and three inner points
         bary = np.array([[1 / 3, 1 / 3, 1 / 3], [0.8, 0.1, 0.1], [0.1, 0.8, 0.1], [0.1, 0.1, 0.8]])
-        pts = np.einsum("sk,fkd->fsd", bary, tri3d).reshape(-1, 3)
+        pts = np.einsum("sk,fkd->fsd", bary, tri3d).reshape(-1, 3).astype(np.float32)
         rep = np.repeat(np.arange(F), len(bary))
-        score = np.stack([_weights(p, pts, normals[rep], texel_area[rep], *weight_args)[0].reshape(F, -1).mean(axis=1)
+        score = np.stack([_weights(p, pts, rep, texel_area32, *weight_args)[0].reshape(F, -1).mean(axis=1)
                           for p in data], axis=1)
         best = np.where(score.max(axis=1) > 0, np.argmax(score, axis=1), -1)
         best[degenerate] = -1
@@ -407,8 +496,8 @@ def bake_texture(
             return tile_weight, tile_texels, tile_photo_texels, tile_fallback
         tw, th = c1 - c0, r1 - r0
         parts = list(rasterize(tri_uv_live, (c0, r0, c1, r1), budget=DEFAULT_BUDGET >> 2))
-        acc = np.zeros((th * tw, C))
-        wsum = np.zeros(th * tw)
+        colour_out = np.full((th * tw, C), neutral, dtype=np.float32)
+        weight_out = np.zeros(th * tw, dtype=np.float32)
         hit = np.zeros(th * tw, dtype=bool)
         if parts:
             face = np.concatenate([p[0] for p in parts])
@@ -417,23 +506,25 @@ def bake_texture(
             del parts
             # a texel centre on an edge shared in UV is covered twice: the higher face index wins
             keep = _highest_face_per_texel(pix, face, th * tw)
-            face, pix, bary = face[keep], pix[keep], bary[keep]
+            face, pix, bary = face[keep], pix[keep], bary[keep].astype(np.float32)
             hit[pix] = True
             tile_texels += np.bincount(face, minlength=F)
             for b0 in range(0, len(face), batch):
                 f = face[b0:b0 + batch]
                 p = pix[b0:b0 + batch]
-                X = np.einsum("nk,nkd->nd", bary[b0:b0 + batch], tri3d[f])  # eq. 149
-                wts = np.zeros((len(f), M))
+                X = np.einsum("nk,nkd->nd", bary[b0:b0 + batch], tri3d32[f])  # eq. 149
+                wts = np.zeros((len(f), M), dtype=np.float32)
                 pxs = []
                 for j, photo in enumerate(data):
                     rows = np.flatnonzero(facing[j, f])  # the others would get weight 0
-                    if rows.size:
-                        wts[rows, j], px = _weights(photo, X[rows], normals[f[rows]], texel_area[f[rows]],
-                                                    *weight_args)
+                    if rows.size == len(f):
+                        rows = slice(None)  # every texel of the batch: no gathers
+                        wts[:, j], u, v = _weights(photo, X, f, texel_area32, *weight_args)
+                    elif rows.size:
+                        wts[rows, j], u, v = _weights(photo, X[rows], f[rows], texel_area32, *weight_args)
                     else:
-                        px = np.empty((0, 2))
-                    pxs.append((rows, px))
+                        u = v = None
+                    pxs.append((rows, u, v))
                 tile_weight += np.bincount(f, wts.sum(axis=1), minlength=F)
                 if best is not None:
                     bf = best[f]
@@ -444,36 +535,30 @@ def bake_texture(
                     only[own, bf[own]] = wts[own, bf[own]]
                     wts = np.where(own[:, None], only, wts)
                     tile_fallback += int(np.count_nonzero(~own & (wts.sum(axis=1) > 0)))
+                acc = np.zeros((len(f), C), dtype=np.float32)  # sum of w c per texel of the batch
                 for j, photo in enumerate(data):
-                    rows, px = pxs[j]
+                    rows, u, v = pxs[j]
+                    if u is None:
+                        continue
                     local = np.flatnonzero(wts[rows, j] > 0)
                     if local.size == 0:
                         continue
-                    sel = rows[local]
+                    sel = local if isinstance(rows, slice) else rows[local]
                     tile_photo_texels[j] += sel.size
-                    colour = sample_bilinear(photo.image, px[local, 0], px[local, 1])
-                    acc[p[sel]] += wts[sel, j][:, None] * colour
-                    wsum[p[sel]] += wts[sel, j]
-        seen = wsum > 0
-        block = np.full((th * tw, C), neutral, dtype=np.float32)
-        block[seen] = acc[seen] / wsum[seen][:, None]
-        texture[r0:r1, c0:c1] = block.reshape(th, tw, C)
-        coverage[r0:r1, c0:c1] = wsum.reshape(th, tw)
+                    colour = sample_bilinear(photo.image, u[local], v[local])
+                    colour *= wts[sel, j][:, None]
+                    acc[sel] += colour
+                wsum = wts.sum(axis=1)
+                seen = np.flatnonzero(wsum > 0)
+                colour_out[p[seen]] = acc[seen] / wsum[seen][:, None]
+                weight_out[p] = wsum
+        texture[r0:r1, c0:c1] = colour_out.reshape(th, tw, C)
+        coverage[r0:r1, c0:c1] = weight_out.reshape(th, tw)
         covered[r0:r1, c0:c1] = hit.reshape(th, tw)
         return tile_weight, tile_texels, tile_photo_texels, tile_fallback
 
     windows = [(c0, r0, min(W, c0 + tile), min(H, r0 + tile)) for r0 in range(0, H, tile) for c0 in range(0, W, tile)]
-    pool = None
-    if workers > 1 and len(windows) > 1:
-        from concurrent.futures import ThreadPoolExecutor
-
-        # NumPy releases the GIL in its array loops, so tiles overlap well on threads; the
-        # callbacks (progress, cancel) stay on the calling thread (Blender's API is not
-        # thread-safe)
-        pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="bake_texture")
-        results = pool.map(bake_tile, windows)
-    else:
-        results = map(bake_tile, windows)
+    results = pool.map(bake_tile, windows) if pool is not None and len(windows) > 1 else map(bake_tile, windows)
     try:
         for k in range(len(windows)):
             check_cancel()
@@ -485,8 +570,6 @@ def bake_texture(
             report_progress(0.05 + 0.9 * (k + 1) / len(windows), f"tile {k + 1}/{len(windows)}")
     finally:
         stop.set()
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
 
     # empty texels (outside every face) get the neutral colour, then the seams are padded
     texture[~covered] = neutral
