@@ -1,24 +1,31 @@
-"""The Cycles side of ``bench/bake.py``: a projection bake of the same mesh and photos in Blender.
+"""The Cycles side of ``bench/bake.py``: two Cycles bakes of the same mesh and photos in Blender.
 
-Needs ``bpy`` (``.venv/bpy45``). What Cycles is given and does:
+Needs ``bpy`` (``.venv/bpy45``; checked against the true texture by
+``tests/addon/test_bake_cycles_peer.py``). Common to both: the mesh (vertices, triangles,
+per-corner UVs) as one object; each photo as a float RGBA image (rows flipped: Blender stores
+the bottom row first), linear colour space (no transform), sampled by an Image Texture node
+with Linear interpolation and Clip extension; the photo's lens in math nodes (the same
+Brown-Conrady distortion as ``Camera.pixels_from_normalized``, then ``K`` and the image's UV
+``U = u / w``, ``V = 1 - v / h``: :func:`_image_uv`); CPU, 1 sample (the texel centre), margin
+as ours (extend), ``threads`` fixed.
 
-* the mesh (vertices, triangles, per-corner UVs) as one object, one material per photo;
-* each photo as a float RGBA image (rows flipped: Blender stores the bottom row first), linear
-  colour space (no transform), sampled by an Image Texture node with Linear interpolation and
-  Clip extension;
-* the photo's camera as an Empty at the Blender pose of the solver camera
-  (``blender_pose_from_camera``); the material takes Texture Coordinate -> Object (the shading
-  point in that Empty's frame: Blender camera axes x, -y, -z of the solver's), divides by the
-  depth, applies the same Brown-Conrady distortion as ``Camera.pixels_from_normalized`` in
-  math nodes, maps through ``K`` and to the image's UV: ``U = u / w``, ``V = 1 - v / h``;
+:func:`cycles_projection_bake`, the single projection bake:
+
+* one emission material per photo; its camera is an Empty at the Blender pose of the solver
+  camera (``blender_pose_from_camera``) and the material takes Texture Coordinate -> Object (the
+  shading point in that Empty's frame: Blender camera axes x, -y, -z of the solver's);
 * each face gets the material of one photo (``face_photo``: the benchmark passes the per-face
   choice of ``bake_texture(mode="best")``), and one ``bpy.ops.object.bake(type='EMIT')`` bakes
-  the 2048^2 image on the mesh's UVs (CPU, 1 sample - the texel centre - margin as ours, extend).
+  the 2048^2 image on the mesh's UVs.
+* What it does not do: no visibility test (a projection paints an occluder's colour on whatever
+  is behind it), no per-texel view-angle / resolution / border weighting, no blending of
+  several photos, no fallback for texels the chosen photo does not see (Clip black).
 
-What it does not do: no depth-buffer visibility test (a projection paints an occluder's colour on
-whatever is behind it; the benchmark's convex cube has no occlusion within a front-facing face),
-no per-texel view-angle / resolution / border weighting, no blending of several photos, no
-fallback for texels the chosen photo does not see (they get the Clip colour, black).
+:func:`cycles_visibility_blend_bake`, the same job as ours (``bake_texture(mode="blend")``):
+every photo a projector light at its camera centre, visibility by Cycles' shadow rays, weights
+``cos(theta) / d^2`` times ours' border feather, two ``DIFFUSE`` bakes per photo (colour times
+weight, and weight) summed and divided. Read its docstring for the details and for what still
+differs from ours (the weights' resolution term; no eroded-edge rule at occluding silhouettes).
 """
 
 import contextlib

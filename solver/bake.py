@@ -26,15 +26,16 @@ obliquely seen surface (a floor) would hide itself behind its own eroded buffer.
 
 Memory: the output is processed in tiles of ``tile x tile`` texels. Per tile the peak is
 about ``tile^2 * 48`` bytes of kept rasterisation records, ``2^19 * ~150`` bytes of
-rasterisation temporaries and ``batch * (C + 3 M + 20) * 8`` bytes of shading temporaries,
-once per worker thread (``workers``); seam padding touches only the texels it fills. Measured
-with ``tracemalloc`` for a 2048 x 2048 bake from 6 photos: 174 MiB above the output arrays
-with ``tile=1024``, 126 MiB with ``tile=512`` (201 MiB with 2 workers), 83 MiB with
-``tile=256``, independent of the texture size; the returned arrays themselves take
-``W H (4 C + 4)`` bytes (1 GiB for an 8K RGB bake) plus the photos the caller holds.
+rasterisation temporaries and ``batch * (C + 3 M + 20) * 4`` bytes of float32 shading
+temporaries, once per worker thread (``workers``); seam padding touches only the texels it
+fills. Measured with ``tracemalloc`` (``bench/bake.py``: 2048 x 2048 from 6 photos of 12 MP,
+``tile=512``): about 80 MiB above the output arrays on one thread, 128 MiB with 2 workers,
+independent of the texture size; the returned arrays themselves take ``W H (4 C + 5)`` bytes
+(1.2 GiB for an 8K RGB bake) plus the photos the caller holds.
 
-Speed (``bench/bake.py``): the texel work is NumPy over batches of texels; a face whose plane
-faces away from a photo is not projected into it at all (weight 0 anyway, see ``facing``).
+Speed (``bench/bake.py``): the texel work is NumPy over batches of texels, in float32; a face
+whose plane faces away from a photo is not projected into it at all (weight 0 anyway, see
+``facing``); tiles and the depth buffers run on ``workers`` threads (NumPy releases the GIL).
 """
 
 import threading
