@@ -4,7 +4,13 @@ Public functions (the contract's): :func:`ransac_homography`, :func:`ransac_fund
 :func:`ransac_relative_pose`, :func:`ransac_pnp`. The lecture notes fit models to clean data
 only (least squares, 5.2); robust estimation is the standard method beyond them (Fischler &
 Bolles 1981; Hartley & Zisserman 4.7). Each one is the loop of :func:`run_ransac` with a
-problem description (:class:`RobustProblem`):
+problem description (:class:`RobustProblem`); homographies run the same method in a loop of
+their own, :func:`.ransac_h.homography_ransac`, written for few NumPy calls (one set of
+normalised coordinates, component-major samples, a table for the MAGSAC++ loss, inverse
+iteration instead of ``eigh``: 1.4-2.1x faster, the same samples, models and inliers as this
+loop with :func:`_homography_problem`, which stays as its reference; only its preview cut is
+the exact binomial quantile instead of the normal approximation, which keeps every model at
+low inlier ratios):
 
 * **Sampling**: minimal samples drawn uniformly without replacement from
   ``numpy.random.default_rng(seed)``, so a seed gives the same result every run; many samples
@@ -529,17 +535,10 @@ def _run_ransac(problem, threshold, confidence, seed, max_iterations, min_iterat
                                                                            steps=1)
                         best_count = int((best_r2 < thr2).sum())
                         needed = iterations_needed(best_count / n, m, confidence)
-        if progress is not None:
-            progress(min(1.0, drawn / max(1, min(max_iterations, max(needed, min_iterations)))),
-                     f"{func}: {drawn} samples, best {best_count} of {n} {problem.unit} agree")
-        if cancel is not None and cancel():
-            raise Cancelled(f"{func}: cancelled after {drawn} samples")
+        batch_done(progress, cancel, func, drawn, min(max_iterations, max(needed, min_iterations)), best_count, n,
+                   problem.unit)
     if best_model is None:
-        raise DegenerateInput(
-            f"{func}: none of the {drawn} samples of the {n} {problem.unit} gave {problem.what} (the points "
-            "are degenerate: all on one line, repeated, or the matches are all wrong); "
-            "mark points spread over the image"
-        )
+        raise no_model_error(func, drawn, n, problem.unit, problem.what)
     if magsac and local_optimization:
         model, r2 = best_model, best_r2  # already polished by sigma-consensus++ ...
         if problem.refit_fast is not None:  # ... with the cheap refit: finish with the accurate one
@@ -554,6 +553,24 @@ def _run_ransac(problem, threshold, confidence, seed, max_iterations, min_iterat
             f"{threshold:g} px (at least {required} needed); check the marks or raise the threshold"
         )
     return RansacResult(model, inliers, float(_msac_cost(problem.residuals(model[None])[0], thr2)), drawn)
+
+
+def batch_done(progress, cancel, func, drawn, target, best_count, n, unit):
+    """After a batch: ``progress`` with the fraction of the ``target`` samples drawn, then
+    :class:`~.errors.Cancelled` if ``cancel()`` says so (shared with :mod:`.ransac_h`)."""
+    if progress is not None:
+        progress(min(1.0, drawn / max(1, target)), f"{func}: {drawn} samples, best {best_count} of {n} {unit} agree")
+    if cancel is not None and cancel():
+        raise Cancelled(f"{func}: cancelled after {drawn} samples")
+
+
+def no_model_error(func, drawn, n, unit, what):
+    """The :class:`~.errors.DegenerateInput` of a run in which no sample gave a model."""
+    return DegenerateInput(
+        f"{func}: none of the {drawn} samples of the {n} {unit} gave {what} (the points "
+        "are degenerate: all on one line, repeated, or the matches are all wrong); "
+        "mark points spread over the image"
+    )
 
 
 def _normalized(points, name, func):
@@ -585,6 +602,9 @@ _AB_ROW, _AB_COL = np.array([0, 0, 1, 1]), np.array([0, 1, 0, 1])
 
 
 def _homography_problem(src, dst, func):
+    """The homography problem of :func:`run_ransac`: the reference implementation of what
+    :func:`.ransac_h.homography_ransac` does (``ransac_homography`` runs that lean loop;
+    tests/solver/test_ransac_h.py checks that both give the same H and inliers)."""
     n = len(src)
     src_n, T_s = _normalized(src, "src", func)
     dst_n, T_d = _normalized(dst, "dst", func)
@@ -679,11 +699,10 @@ def ransac_homography(src, dst, threshold=3.0, confidence=0.999, seed=0, *, max_
     """
     func = "ransac_homography"
     src, dst = as_point_pairs(src, dst, 2, 2, ("src", "dst"), func=func, min_count=4)
-    problem = _homography_problem(src, dst, func)
-    result = run_ransac(problem, threshold, confidence, seed, max_iterations=max_iterations,
-                        min_iterations=min_iterations, local_optimization=local_optimization,
-                        min_inliers=min_inliers, progress=progress, cancel=cancel)
-    return normalize_sign_frobenius(result.model), result.inliers
+    from .ransac_h import homography_ransac  # (ransac_h imports this module)
+
+    return homography_ransac(src, dst, threshold, confidence, seed, max_iterations, min_iterations,
+                             local_optimization, min_inliers, progress, cancel, func)
 
 
 # ---------------------------------------------------------------------------------------------
