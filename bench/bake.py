@@ -1,11 +1,12 @@
 """Texture bake benchmark: 2048 x 2048 from 6 synthetic 12 MP photos, ours against Cycles (issue 5, section 2).
 
 The scene is the test suite's textured cube (``tests/solver/test_bake.py``: analytic smooth
-checker + gradients per face, per-face atlas UVs), photographed by 6 cameras of 4000 x 3000
-pixels through a distorted lens (k1 = -0.05, k2 = 0.01). The photos are ray-cast here (not
-timed): every pixel centre's ray, undistorted, hits the cube's front faces (the cube is convex:
-a ray enters through exactly one front face) and takes the analytic texture there, so the true
-texture of every texel is known.
+checker + gradients per face, per-face atlas UVs) and, unless ``--no-occluder``, a red box on
+the way from photo 0 to the cube (``test_bake.occluder_for``): it hides most of two cube faces
+in that photo, so visibility matters, as it does on any real model. 6 cameras of 4000 x 3000
+pixels through a distorted lens (k1 = -0.05, k2 = 0.01) photograph it; the photos are ray-cast
+here (not timed): every pixel centre's ray, undistorted, takes the analytic texture at its
+nearest hit, so the true texture of every texel is known.
 
 In one process, the same mesh and the same float32 photos go to
 
@@ -13,35 +14,59 @@ In one process, the same mesh and the same float32 photos go to
   visibility against a depth buffer, view-angle/resolution/border weights, weighted mean) and
   in mode ``"best"`` (per face the photo with the best score, blending only where it does
   not see);
-* Cycles (``bench/bake_cycles.py``, read its docstring for exactly what it does and does
-  not): one ``bpy.ops.object.bake(type='EMIT')`` of a projection material per photo, each face
-  given the photo ours chose for it in mode ``"best"`` (the fairest single-pass equivalent;
-  Cycles cannot blend with per-texel visibility weights in one projection). It applies the
-  same lens distortion in shader math nodes, so the photos are identical for both.
+* Cycles doing the same job as ours blend (``cycles_visibility_blend_bake``): Cycles has no
+  shader test for "is this point visible from that camera", but a light's shadow ray is one,
+  so each photo is a projector light at its camera centre; visibility by shadow rays, weight
+  ``cos / d^2`` times ours' border feather, two DIFFUSE bakes per photo (colour x weight,
+  weight), summed and divided. This is the comparison the issue's goal is about;
+* Cycles' single projection bake (``cycles_projection_bake``): one EMIT bake, each face
+  projected from the photo ours chose for it in mode ``"best"``; no visibility test, no
+  weights, no blending: less than the job (it paints the red box onto the cube), but the
+  fastest thing Cycles can do with these photos, so it is reported too.
 
-Timed (wall clock): ours, the ``bake_texture`` call; Cycles, the ``bpy.ops.object.bake`` call
-(scene sync, image upload, BVH, kernels, margin). Not timed for either: making the photos
-and handing them over (NumPy arrays for ours; for Cycles, creating the Blender images, mesh and
-materials, reported as "setup"), reading Cycles' result back into NumPy ("readback").
-Threads: Cycles ``threads_mode='FIXED', threads=2``; ours is NumPy on one thread (no BLAS
-heavy calls; ``OPENBLAS/OMP/MKL_NUM_THREADS=2`` set anyway) and, in the "2 threads" rows,
-``bake_texture(workers=2)`` (tiles on 2 threads). Cycles is timed as the faster of 2 identical
-bake calls; ours after SciPy's ndimage and the sampler module are imported. Peak memory of ours: the
-``tracemalloc`` peak of separate, traced blend bakes (NumPy registers its buffers there).
-Quality: PSNR against the true texture over texels both cover (inside a seen face, 1 texel
-inset, ours' coverage > 0 and Cycles' colour not the Clip black).
+Both Cycles bakes apply the same lens distortion in shader math nodes (``bench/bake_cycles.py``;
+checked against the true texture by ``tests/addon/test_bake_cycles_peer.py``).
 
-Measured (2-core machine, quiet; ``make bench-bake``, bpy 4.5.4, NumPy 1.26; photos rendered in
-~50 s, not timed): ours blend 3.9 s on 1 thread, 2.7 s on 2; ours best 2.3 s on 2; Cycles 2.5 s
-(best of 2 calls): Cycles/ours 0.65-1.1, far from the issue's 5x. PSNR on the same 1.34 M texels:
-ours blend 83.0 dB, ours best 111.4 dB, Cycles 105.6 dB (probably its float32 shader maths).
-Peak memory of ours 194 MiB with the outputs (283 MiB with 2 threads); Blender reported a 2.9 GiB
-allocator peak (its RGBA copies of the photos) and 0.8 GiB of Cycles device memory. Before this
-session's speed work in solver/bake.py and solver/raster.py (tile 1024, loaded machine): ours blend
-7.3 s, best 8.3 s, Cycles 3.7 s. ``--small`` (512^2 from 1 MP): Cycles 0.18 s, ours 1.3 s.
+Timed (wall clock): ours, the ``bake_texture`` call; Cycles single, the faster of 2 identical
+``bpy.ops.object.bake`` calls (scene sync, image upload, BVH, kernels, margin); Cycles same job,
+its 12 bake calls plus reading them back and summing. Not timed for either: making the photos
+and handing them over (NumPy arrays for ours; for Cycles, creating the Blender images, mesh,
+materials and lights, reported as "setup"). Threads: Cycles ``threads_mode='FIXED', threads=2``
+(CPU: no GPU here); ours NumPy on one thread and, in the "2 threads" rows,
+``bake_texture(workers=2)``. Peak memory of ours: the ``tracemalloc`` peak of separate, traced
+blend bakes. Quality: PSNR against the true texture over texels all cover (inside a seen face,
+1 texel inset, ours' coverage > 0, Cycles' colour not black), and "wrong", the texels off by
+more than 0.1 in a channel (the red box painted on the cube, silhouettes).
+
+Measured (2-core machine, quiet, 2026-12-13; ``make bench-bake``, bpy 4.5.4, NumPy 1.26):
+
+    with the box     time s  same/this  single/this  PSNR dB  wrong
+    ours blend 1 th    4.31      18.7       0.84       60.0     182
+    ours blend 2 th    2.87      28.0       1.26       60.0     182
+    ours best 2 th     2.58      31.2       1.41       60.1     182
+    Cycles single      3.63      22.2       1.00       48.7     449
+    Cycles same job   80.47      1.00       0.05       48.8    1517
+    --no-occluder
+    ours blend 2 th    2.24      22.1       1.28       83.0       0
+    ours best 2 th     1.75      28.3       1.64      111.4       0
+    Cycles single      2.87      17.3       1.00      105.6       0
+    Cycles same job   49.63      1.00       0.06       82.1       0
+
+Ours blend is 22-28x faster than Cycles doing the same job, at better PSNR (60.0 against 48.8 dB;
+83.0 against 82.1 without the box): the Cycles same-job result has no eroded-edge rule, so
+texels next to an occluding silhouette take a mix of both colours, and faces seen at grazing
+angles keep weight. Against the single projection bake, which does less, ours is 1.3x (blend)
+to 1.6x (best) faster, and 11 dB better with the box (the single bake paints it onto the cube;
+on the lone cube the single bake's 105.6 dB and ours' 83.0 dB are both far beyond visible).
+Times vary by up to 1.5x between runs on this shared machine (an earlier run: ours blend 2
+threads 3.3 s, Cycles same job 53.9 s); the ratios within a run are what to compare. Memory:
+ours 144 MiB peak with the 64 MiB of outputs (195 MiB with 2 threads); Blender 2.9 GiB (its
+RGBA copies of the photos) and 0.8 GiB of Cycles device memory. ``--small`` (512^2 from 1 MP):
+ours blend 0.95 s, Cycles single 0.19 s, Cycles same job 4.8 s (fixed costs dominate there).
 
     make bench-bake                                    # .venv/bpy45/bin/python bench/bake.py
     .venv/bpy45/bin/python bench/bake.py --small       # 512^2 from 6 x 1 MP, quick check
+    .venv/bpy45/bin/python bench/bake.py --no-occluder # the cube alone
     .venv/solver/bin/python bench/bake.py --no-cycles  # ours only, without bpy
 """
 
