@@ -16,9 +16,9 @@ In one process, the same mesh and the same float32 photos go to
   not see);
 * Cycles doing the same job as ours blend (``cycles_visibility_blend_bake``): Cycles has no
   shader test for "is this point visible from that camera", but a light's shadow ray is one,
-  so each photo is a projector light at its camera centre; visibility by shadow rays, weight
-  ``cos / d^2`` times ours' border feather, two DIFFUSE bakes per photo (colour x weight,
-  weight), summed and divided. This is the comparison the issue's goal is about;
+  so each photo gets a point light at its camera centre and a material projecting it;
+  visibility by shadow rays, weight ``cos / d^2`` times ours' border feather, two DIFFUSE
+  bakes per photo (colour x weight, weight), summed and divided. This is the comparison the issue's goal is about;
 * Cycles' single projection bake (``cycles_projection_bake``): one EMIT bake, each face
   projected from the photo ours chose for it in mode ``"best"``; no visibility test, no
   weights, no blending: less than the job (it paints the red box onto the cube), but the
@@ -217,7 +217,7 @@ def main():
         rows.append(("Cycles projection, best photo per face", single["bake"], cyc))
         cyc, same = cycles_visibility_blend_bake(V, F, UV, photos, (W, H), margin=4, threads=2)
         masks.append(inside & (cyc.max(axis=2) > 0))
-        rows.append(("Cycles projectors, visibility blend", same["bake"], cyc))
+        rows.append(("Cycles lights, visibility blend", same["bake"], cyc))
     both = np.logical_and.reduce(masks)
 
     print(f"\nbake {W} x {H} from 6 x {w * h / 1e6:.1f} MP, tile {args.tile}; PSNR against the true texture over "
@@ -230,7 +230,7 @@ def main():
         wrong = int(np.count_nonzero(np.abs(tex[both] - truth[both]).max(axis=1) > 0.1))
         print(f"{name:40s} {sec:7.2f} {r1:>11s} {r2:>9s} {psnr(tex[both], truth[both]):8.1f} {wrong:7d}")
     print("single = Cycles' one projection bake (no visibility test, no blending); same = Cycles doing the same "
-          "job as ours blend (projector lights: visibility by shadow rays, weights, blend; 2 bakes per photo)")
+          "job as ours blend (a light per photo: visibility by shadow rays, weights, blend; 2 bakes per photo)")
     out_mib = (W * H * 4 * 4) / 2**20
     print(f"peak memory of ours (blend, tracemalloc; output arrays {out_mib:.0f} MiB included, photos "
           f"{sum(p.nbytes for _, p in photos) / 2**20:.0f} MiB not): 1 thread {peaks[1] / 2**20:.0f} MiB, "

@@ -22,10 +22,11 @@ as ours (extend), ``threads`` fixed.
   several photos, no fallback for texels the chosen photo does not see (Clip black).
 
 :func:`cycles_visibility_blend_bake`, the same job as ours (``bake_texture(mode="blend")``):
-every photo a projector light at its camera centre, visibility by Cycles' shadow rays, weights
-``cos(theta) / d^2`` times ours' border feather, two ``DIFFUSE`` bakes per photo (colour times
-weight, and weight) summed and divided. Read its docstring for the details and for what still
-differs from ours (the weights' resolution term; no eroded-edge rule at occluding silhouettes).
+every photo a point light at its camera centre and a material that projects the photo,
+visibility by Cycles' shadow rays, weights ``cos(theta) / d^2`` times ours' border feather, two
+``DIFFUSE`` bakes per photo (colour times weight, and weight) summed and divided. Read its
+docstring for the details and for what still differs from ours (the weights' resolution term; no
+eroded-edge rule at occluding silhouettes).
 """
 
 import contextlib
@@ -125,6 +126,21 @@ def _bake_target_node(tree, target):
     bake_node.select = True
 
 
+def _camera_uv(tree, n, cam, empty):
+    """Math-node outputs ``(U, V, front)`` of the shading point seen by ``cam``: Texture
+    Coordinate -> Object of ``empty`` (an Empty at the Blender pose of ``cam``: the shading point
+    in Blender camera axes x, -y, -z of the solver's), through the lens and ``K``; ``front`` is
+    1 in front of the camera, else 0."""
+    coord = tree.nodes.new("ShaderNodeTexCoord")
+    coord.object = empty
+    sep = tree.nodes.new("ShaderNodeSeparateXYZ")
+    tree.links.new(coord.outputs["Object"], sep.inputs[0])
+    xb, yb, zb = sep.outputs[0], sep.outputs[1], sep.outputs[2]
+    # solver camera frame (x, y, z) = Blender camera frame (x, -y, -z)
+    u, v = _image_uv(n, n.div(xb, n.mul(zb, -1.0)), n.div(yb, zb), cam, cam.width, cam.height)
+    return u, v, n.op("LESS_THAN", zb, 0.0)
+
+
 def _projection_material(name, cam, image, target, empty):
     """Emission material: colour of ``image`` at the projection of the shading point by ``cam``."""
     import bpy
@@ -134,13 +150,7 @@ def _projection_material(name, cam, image, target, empty):
     tree = mat.node_tree
     tree.nodes.clear()
     n = _Nodes(tree)
-    coord = tree.nodes.new("ShaderNodeTexCoord")
-    coord.object = empty
-    sep = tree.nodes.new("ShaderNodeSeparateXYZ")
-    tree.links.new(coord.outputs["Object"], sep.inputs[0])
-    xb, yb, zb = sep.outputs[0], sep.outputs[1], sep.outputs[2]
-    # solver camera frame (x, y, z) = Blender camera frame (x, -y, -z)
-    u, v = _image_uv(n, n.div(xb, n.mul(zb, -1.0)), n.div(yb, zb), cam, *image.size)
+    u, v, _ = _camera_uv(tree, n, cam, empty)
     emit = tree.nodes.new("ShaderNodeEmission")
     emit.inputs["Strength"].default_value = 1.0
     tree.links.new(_photo_lookup(tree, u, v, image), emit.inputs["Color"])
@@ -150,59 +160,56 @@ def _projection_material(name, cam, image, target, empty):
     return mat
 
 
-def _projector_light(name, cam, image, strength, border_px=4.0):
-    """A point light at ``cam``'s centre that projects ``image`` the way ``cam`` saw it.
+def _weighted_photo_material(name, cam, image, target, empty, border_px=4.0):
+    """Diffuse material whose colour is ``image`` projected by ``cam`` times the weight's
+    border feather (with ``image=None``: the feather alone, for the weight-only bake).
 
-    The light's Texture Coordinate ``Normal`` is the world direction of the light ray (Cycles
-    does not rotate it with the light); three dot products with the rows of ``R`` give the
-    solver camera frame, then the same lens and ``K`` as the photo. Rays behind the camera
-    (``z <= 0``) emit nothing, and neither do rays outside the photo (Clip extension). With
-    ``image=None`` the light emits white inside the photo's frame: the weight-only bake. Both
-    fade to 0 over ``border_px`` pixels at the photo's border, like ours.
+    The feather is ours (``bake._weights``): 0 beyond half a pixel from the photo's border and
+    behind the camera, ramping to 1 over ``border_px`` pixels. Both bakes of a photo use the same
+    one (a Linear lookup alone would also colour half a pixel beyond the border, where the
+    weight is 0).
     """
     import bpy
 
-    light = bpy.data.lights.new(name, "POINT")
-    light.shadow_soft_size = 0.0  # a point: one exact shadow ray per texel, no noise at 1 sample
-    light.use_soft_falloff = False
-    light.energy = strength
-    light.use_nodes = True
-    tree = light.node_tree
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    tree = mat.node_tree
     tree.nodes.clear()
     n = _Nodes(tree)
-    coord = tree.nodes.new("ShaderNodeTexCoord")
-    rows = []
-    for k in range(3):
-        dot = tree.nodes.new("ShaderNodeVectorMath")
-        dot.operation = "DOT_PRODUCT"
-        tree.links.new(coord.outputs["Normal"], dot.inputs[0])
-        dot.inputs[1].default_value = [float(c) for c in cam.R[k]]
-        rows.append(dot.outputs["Value"])
-    xc, yc, zc = rows
-    front = n.op("GREATER_THAN", zc, 0.0)
-    u, v = _image_uv(n, n.div(xc, zc), n.div(yc, zc), cam, cam.width, cam.height)
-    # the weight's border feather, as ours (bake._weights): 0 beyond half a pixel from the
-    # photo's border, ramping to 1 over border_px pixels; both bakes of a photo use it (a Linear
-    # lookup alone would also light half a pixel beyond the border, where the weight is 0)
+    u, v, front = _camera_uv(tree, n, cam, empty)
     w, h = cam.width, cam.height
     border = n.op("MINIMUM", n.op("MINIMUM", n.mul(u, w), n.add(w, n.mul(u, -w))),
                   n.op("MINIMUM", n.mul(v, h), n.add(h, n.mul(v, -h))))
-    inside = n.mul(n.add(border, -0.5), 1.0 / border_px)
-    inside.node.use_clamp = True
+    feather = n.mul(n.add(border, -0.5), 1.0 / border_px)
+    feather.node.use_clamp = True
+    feather = n.mul(feather, front)
+    diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
     if image is not None:
-        mix = tree.nodes.new("ShaderNodeVectorMath")
-        mix.operation = "SCALE"
-        tree.links.new(_photo_lookup(tree, u, v, image), mix.inputs[0])
-        tree.links.new(inside, mix.inputs["Scale"])
-        colour = mix.outputs["Vector"]
+        scale = tree.nodes.new("ShaderNodeVectorMath")
+        scale.operation = "SCALE"
+        tree.links.new(_photo_lookup(tree, u, v, image), scale.inputs[0])
+        tree.links.new(feather, scale.inputs["Scale"])
+        tree.links.new(scale.outputs["Vector"], diffuse.inputs["Color"])
     else:
-        colour = inside
-    emit = tree.nodes.new("ShaderNodeEmission")
-    tree.links.new(colour, emit.inputs["Color"])
-    tree.links.new(front, emit.inputs["Strength"])
-    out = tree.nodes.new("ShaderNodeOutputLight")
-    tree.links.new(emit.outputs[0], out.inputs["Surface"])
-    return light
+        tree.links.new(feather, diffuse.inputs["Color"])
+    out = tree.nodes.new("ShaderNodeOutputMaterial")
+    tree.links.new(diffuse.outputs[0], out.inputs["Surface"])
+    _bake_target_node(tree, target)
+    return mat
+
+
+def _point_light(name, location, strength):
+    """A point light of radius 0: one exact shadow ray per texel, so one sample has no noise."""
+    import bpy
+
+    light = bpy.data.lights.new(name, "POINT")
+    light.shadow_soft_size = 0.0
+    light.use_soft_falloff = False
+    light.energy = strength
+    obj = bpy.data.objects.new(name, light)
+    obj.location = [float(c) for c in location]
+    obj.hide_render = True
+    return obj
 
 
 def _float_image(name, pixels_rgb):
@@ -328,79 +335,75 @@ def cycles_visibility_blend_bake(vertices, faces, uvs, photos, size, *, margin=4
     """The same job as ``bake_texture(mode="blend")`` done with Cycles: visibility and weights.
 
     Cycles has no shader node that tests whether a surface point is visible from a point, but a
-    light's shadow ray is exactly that test. So every photo becomes a *projector*: a point light
-    at its camera centre (radius 0: one exact shadow ray per texel, so one sample is noise-free)
-    whose emission is the photo projected through the camera (:func:`_projector_light`, same
-    lens and ``K`` as the photo). A white diffuse mesh baked with ``type='DIFFUSE'``,
-    ``pass_filter={'DIRECT'}`` (irradiance, without the albedo) from that light alone gives per
-    texel ``A_j = c_j * w_j`` with ``c_j`` the photo's colour and ``w_j = visible * cos(theta) /
-    d^2`` (view angle and distance, zero for faces turned away and outside the photo); a second
-    bake with the light emitting white inside the photo's frame gives ``B_j = w_j``. The
-    texture is ``sum_j A_j / sum_j B_j`` where ``sum_j B_j > 0`` (black elsewhere): 2 bakes per
-    photo, each a full Cycles session (sync, BVH, the one photo the light uses, kernels,
-    margin). Ours weights by ``cos(theta) min(1, footprint) feather`` instead of ``cos / d^2``,
-    which changes which photo dominates a texel but not what a texel's colour is made of.
+    light's shadow ray is exactly that test. So every photo gets a point light at its camera
+    centre (:func:`_point_light`, radius 0: one exact shadow ray per texel, so one sample is
+    noise-free), and the mesh a diffuse material whose colour is the photo projected through
+    the camera times ours' border feather (:func:`_weighted_photo_material`, same lens and
+    ``K`` as the photo). Baked with ``type='DIFFUSE'``, ``pass_filter={'DIRECT', 'COLOR'}``
+    from that light alone it gives per texel ``A_j = c_j * w_j``, ``c_j`` the photo's colour and
+    ``w_j = feather * visible * cos(theta) / d^2`` (view angle and distance; zero for faces
+    turned away, behind the camera or outside the photo); the same bake with the feather alone
+    as the colour gives ``B_j = w_j``. The texture is ``sum_j A_j / sum_j B_j`` where
+    ``sum_j B_j > 0`` (black elsewhere): 2 bakes per photo, each a full Cycles session (sync,
+    BVH, the one photo its material uses, kernels, margin). Ours weights by ``cos(theta)
+    min(1, footprint) feather`` instead, which changes which photo dominates a texel but not
+    what a texel's colour is made of; and ours treats texels next to an occluding silhouette as
+    hidden (its eroded depth buffer), which Cycles' exact shadow rays do not.
 
     Returns ``(texture (H, W, 3) float32 top row first, info)``: ``bake`` is the whole job in
     seconds (every bake call, the read-backs and the NumPy sums: what it takes to get the
-    texture), ``calls`` the bake calls, ``setup`` (scene, lights, images; not timed as the
-    bake) and the peak memory of :func:`cycles_projection_bake`; with ``layers``, also
+    texture), ``calls`` the bake calls, ``setup`` (scene, lights, images, materials; not timed
+    as the bake) and the peak memory of :func:`cycles_projection_bake`; with ``layers``, also
     ``A`` and ``B``, the per-photo bakes.
     """
     import bpy
+    from mathutils import Matrix
 
     W, H = size
     t0 = time.perf_counter()
     scene = _reset_scene(threads)
     world = bpy.data.worlds.new("black")
     world.color = (0.0, 0.0, 0.0)
-    scene.world = world  # no light but the projector
+    scene.world = world  # no light but the photo's
     # no Russian roulette on weak light samples (its default 0.01 skips shadow rays at random on
     # faces seen obliquely: unbiased, but noise at one sample)
     scene.cycles.light_sampling_threshold = 0.0
     target = bpy.data.images.new("baked", W, H, alpha=False, float_buffer=True)
     target.colorspace_settings.name = "Non-Color"
     obj = _mesh_object(scene, vertices, faces, uvs)
-    mat = bpy.data.materials.new("white_diffuse")
-    mat.use_nodes = True
-    tree = mat.node_tree
-    tree.nodes.clear()
-    diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
-    diffuse.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-    out = tree.nodes.new("ShaderNodeOutputMaterial")
-    tree.links.new(diffuse.outputs[0], out.inputs["Surface"])
-    _bake_target_node(tree, target)
-    obj.data.materials.append(mat)
-    projectors = []
+    per_photo = []
     for j, (cam, pixels) in enumerate(photos):
-        pair = []
-        for kind, image in (("colour", _float_image(f"photo_{j}", pixels)), ("weight", None)):
-            light_obj = bpy.data.objects.new(f"{kind}_{j}", _projector_light(f"{kind}_{j}", cam, image, strength))
-            light_obj.location = [float(c) for c in cam.center]
-            light_obj.hide_render = True
-            scene.collection.objects.link(light_obj)
-            pair.append(light_obj)
-        projectors.append(pair)
+        empty = bpy.data.objects.new(f"camera_{j}", None)
+        loc, rot = blender_pose_from_camera(cam)
+        empty.matrix_world = Matrix(blender_matrix_world(loc, rot).tolist())  # rows
+        scene.collection.objects.link(empty)
+        light = _point_light(f"light_{j}", cam.center, strength)
+        scene.collection.objects.link(light)
+        image = _float_image(f"photo_{j}", pixels)
+        per_photo.append((light, _weighted_photo_material(f"colour_{j}", cam, image, target, empty),
+                          _weighted_photo_material(f"weight_{j}", cam, None, target, empty)))
+    obj.data.materials.append(per_photo[0][1])
     _prepare_bake(scene, obj, margin)
     setup = time.perf_counter() - t0
     acc = np.zeros((H, W, 3), dtype=np.float32)
     wsum = np.zeros((H, W), dtype=np.float32)
     seconds, log, info_layers = [], "", {}
     t_job = time.perf_counter()
-    for colour_light, weight_light in projectors:
-        for light_obj in (colour_light, weight_light):
-            light_obj.hide_render = False
-            sec, text = _bake_call(margin, type="DIFFUSE", pass_filter={"DIRECT"})
-            light_obj.hide_render = True
+    for light, colour_mat, weight_mat in per_photo:
+        light.hide_render = False
+        for mat in (colour_mat, weight_mat):
+            obj.data.materials[0] = mat
+            sec, text = _bake_call(margin, type="DIFFUSE", pass_filter={"DIRECT", "COLOR"})
             seconds.append(sec)
             log += text
             baked = _read_image(target)
             if layers:
-                info_layers.setdefault("A" if light_obj is colour_light else "B", []).append(baked)
-            if light_obj is colour_light:
+                info_layers.setdefault("A" if mat is colour_mat else "B", []).append(baked)
+            if mat is colour_mat:
                 acc += baked
             else:
                 wsum += baked[..., 0]
+        light.hide_render = True
     seen = wsum > 0
     texture = np.zeros((H, W, 3), dtype=np.float32)
     texture[seen] = acc[seen] / wsum[seen][:, None]

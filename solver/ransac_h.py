@@ -57,6 +57,10 @@ _M_INDEX = (9 * _DLT_BLOCK[_ROW_BLOCK[:, None], _ROW_BLOCK[None, :]] + 3 * _ROW_
 _M_SIGN = _DLT_BLOCK_SIGN[_ROW_BLOCK[:, None], _ROW_BLOCK[None, :]].ravel()
 _NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])  # q_i = p_next(i) x p_prev(i)
 
+# experiment switches (temporary)
+_CFG = {"first": 32, "growth": 2, "sampler": "exact", "lo_skip": False, "gamma_fix": False, "cap": 1024, "lo_margin": -1.0, "lo_top": 1, "irls_stable": False}
+_STATS = []
+
 
 def _tables():
     """The MAGSAC++ loss (``"loss"``), weight (``"w"``) and both (``"w_loss"``, ``(G, 2)``) at the
@@ -156,6 +160,37 @@ def _draw_samples(rng, n, count):
     bitgen.state = state
     rng.integers(0, n, size=(used, 4))  # leaves the generator where the old rounds did (buffered half included)
     return rows[source].T
+
+
+def _draw_samples_fast(rng, n, count):
+    """``(4, count)`` indices of 4-point samples (one per column), distinct within a sample and
+    uniform over the 4-subsets, from ``rng``'s raw 64-bit words: each word gives two indices
+    (its 32-bit halves ``u`` scaled to ``floor(u n / 2^32)``, uniform to within ``n / 2^32``),
+    and the rows with a repeated index are dropped, not redrawn (a sample drawn uniformly
+    among the ordered 4-tuples of distinct indices is uniform among the 4-subsets), from one
+    draw with a margin for the expected drops (a second draw in the rare case that it falls
+    short). Half the cost of ``rng.integers`` and no redraw rounds (``ransac.draw_samples``
+    needs seven at n = 20); a different stream from ``draw_samples``, so not the samples of
+    :func:`~.ransac.run_ransac` (:func:`_draw_samples` replays those)."""
+    from .ransac import draw_samples
+
+    if n <= 16:  # few distinct 4-tuples: draw_samples' random keys
+        return draw_samples(rng, n, 4, count).T
+    bitgen = rng.bit_generator
+    p_ok = (n - 1) * (n - 2) * (n - 3) / n**3  # four uniform indices are distinct
+    parts, have = [], 0
+    while have < count:
+        want = count - have
+        k = int(want / p_ok + 3.0 * math.sqrt(want * (1.0 - p_ok)) / p_ok) + 4  # 3 sigma of the drops
+        rows = bitgen.random_raw(2 * k).view(np.uint32).reshape(4, k).astype(np.uint64)
+        rows *= n
+        rows >>= 32
+        rows = rows.view(np.int64)
+        rows = rows[:, ~_repeats(rows)]
+        parts.append(rows)
+        have += rows.shape[1]
+    out = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
+    return out[:, :count]
 
 
 def _preview_cut(ratio, size):
@@ -439,7 +474,7 @@ def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, mi
     loss_tab, loss_slope, wl_tab, wl_slope = lut["loss"], lut["loss_slope"], lut["w_loss"], lut["w_loss_slope"]
     # the Sampson weights' ratio of the images' pixel scales (see _make_refit): as in
     # ransac._homography_problem, whose refits these reproduce
-    refit = _make_refit(S, D, (t_s / t_d) ** 2)
+    refit = _make_refit(S, D, (t_d / t_s) ** 2 if _CFG["gamma_fix"] else (t_s / t_d) ** 2)
     rng = np.random.default_rng(seed)
 
     def loss_sum(r2):
@@ -469,8 +504,10 @@ def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, mi
             if not new_loss < loss:
                 break
             gain = loss - new_loss
+            stable = _CFG["irls_stable"] and np.array_equal(new_r2 < thr2, r2 < thr2)
             h, r2, w, loss = new[0], new_r2, new_w, new_loss
-            if gain < R._SIGMA_RTOL * loss:
+            _STATS.append(_)
+            if gain < R._SIGMA_RTOL * loss or stable:
                 break
         return h, r2, loss
 
@@ -519,10 +556,10 @@ def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, mi
         cut = max(cut, top - 4.0 * math.sqrt(top * (1.0 - top / R._PREVIEW)) - 1.0)
         return models[counts >= cut]
 
-    batch_cap = min(max(R._MAX_RESIDUALS_PER_BATCH // n, 8), R._MAX_BATCH)
+    batch_cap = min(max(R._MAX_RESIDUALS_PER_BATCH // n, 8), _CFG["cap"])
     best_h, best_score, best_count, best_r2 = None, math.inf, 0, None
     best_raw = math.inf
-    needed, drawn, batch = max_iterations, 0, R._FIRST_BATCH
+    needed, drawn, batch = max_iterations, 0, _CFG["first"]
     while drawn < min(max_iterations, max(needed, min_iterations)):
         # batch sizes as run_ransac: doubling, the rest at once (plus 5 %) when it is at most twice the batch
         target = min(max_iterations, max(needed, min_iterations))
@@ -530,8 +567,8 @@ def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, mi
         if rest <= 2 * batch and needed > min_iterations:
             rest = min(max_iterations, target + math.ceil(R._TAIL_MARGIN * target)) - drawn
         count = int(min(batch_cap, rest if rest <= 2 * batch * (1.0 + R._TAIL_MARGIN) + 1 else batch))
-        batch *= R._BATCH_GROWTH
-        samples = _draw_samples(rng, n, count)
+        batch *= _CFG["growth"]
+        samples = _draw_samples(rng, n, count) if _CFG["sampler"] == "exact" else _draw_samples_fast(rng, n, count)
         drawn += count
         models = _solve_4point(C[:, samples])
         if len(models) > 1 and n > 2 * R._PREVIEW:
@@ -541,11 +578,22 @@ def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, mi
             costs = np.fmin(r2, thr2).sum(axis=1)  # MSAC screens, MAGSAC++ ranks the best three
             top = np.argsort(costs)[:R._MAGSAC_TOP] if len(costs) > R._MAGSAC_TOP else np.arange(len(costs))
             scores = loss_sum(r2[top])
-            k = int(np.argmin(scores))
             improved = False
-            if scores[k] < best_raw:
-                best_raw = float(scores[k])
-                h, h_r2, score = models[top[k]], r2[top[k]], best_raw
+            raw0 = best_raw
+            tried = []
+            for k in np.argsort(scores)[:_CFG["lo_top"]].tolist():
+                raw = float(scores[k])
+                if not raw < raw0:
+                    break
+                best_raw = min(raw, best_raw)
+                h, h_r2, score = models[top[k]], r2[top[k]], raw
+                raw_in = h_r2 < thr2
+                if _CFG["lo_skip"]:
+                    if any(np.array_equal(raw_in, t) for t in tried):
+                        continue
+                    tried.append(raw_in)
+                    if best_r2 is not None and np.array_equal(raw_in, best_r2 < thr2):
+                        continue
                 if local_optimization:
                     h, h_r2, score = local_optimization_(h, h_r2, score)
                 if score < best_score:

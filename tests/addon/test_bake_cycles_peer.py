@@ -4,16 +4,17 @@ The benchmark times ours against two Cycles bakes (``bench/bake_cycles.py``); a 
 something only if the peers do what they claim. On the benchmark's scene at a small size (the
 textured cube with a red box between photo 0 and the cube; 6 photos of 320 x 240, 256^2):
 
-* ``cycles_visibility_blend_bake`` (projector lights: visibility by shadow rays, weights,
-  blend) reproduces the true texture (measured 35.8 dB; ours 41.6 dB) and puts none of the
-  box's red on the cube;
+* ``cycles_visibility_blend_bake`` (a point light per photo and a material projecting the
+  photo: visibility by shadow rays, weights, blend) reproduces the true texture (measured
+  35.8 dB; ours 41.6 dB) and puts none of the box's red on the cube;
 * the plain projection bake, every face from photo 0, paints the box's red on the cube
   (measured 8173 texels): the visibility test of the first is real, not a property of the scene.
 
 The bakes reset Blender to factory settings, so they run in a subprocess
 (``blender_scripts/bake_cycles_peer.py``). Blender 4.5 only: the benchmark runs on 4.5
-(``make bench-bake``); in 5.0 a point light's texture coordinates changed (the projector lit
-faces turned away from it, 13 dB), which the peer does not handle yet.
+(``make bench-bake``). In 5.0 the same bakes come out at 33.0 dB: there the photos' lights also
+reach faces turned away from them and the box casts no shadow on the cube in photo 0's bake
+(3903 lit texels on the face it hides, against 1669 in 4.5); not investigated further.
 """
 
 import json
@@ -28,7 +29,7 @@ from addon_helpers import REPO_ROOT, SCRIPTS, SUBPROCESS_TIMEOUT_S
 @pytest.fixture(scope="module")
 def peer(bpy, tmp_path_factory):
     if bpy.app.version >= (5, 0, 0):
-        pytest.skip("the Cycles projector-light peer is built for Blender 4.5, the benchmark's version")
+        pytest.skip("the Cycles same-job peer is checked on Blender 4.5, the benchmark's version")
     user = tmp_path_factory.mktemp("blender-user")
     env = {**os.environ, "BLENDER_USER_RESOURCES": str(user), "PYTHONDONTWRITEBYTECODE": "1"}
     proc = subprocess.run([sys.executable, str(SCRIPTS / "bake_cycles_peer.py")], capture_output=True, text=True,
