@@ -51,15 +51,9 @@ _LUT = {}  # the loss and weight tables, built on first use (SciPy's erfc: impor
 
 # index maps of the 9 x 9 DLT normal matrix from the six 3 x 3 blocks (see ransac._DLT_BLOCK)
 _DLT_BLOCK = np.array([[0, 1, 3], [1, 2, 4], [3, 4, 5]])
-_DLT_BLOCK_SIGN = np.array([[1.0, 1.0, -1.0], [1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
 _ROW_BLOCK, _ROW_IN = np.arange(9) // 3, np.arange(9) % 3
 _M_INDEX = (9 * _DLT_BLOCK[_ROW_BLOCK[:, None], _ROW_BLOCK[None, :]] + 3 * _ROW_IN[:, None] + _ROW_IN[None, :]).ravel()
-_M_SIGN = _DLT_BLOCK_SIGN[_ROW_BLOCK[:, None], _ROW_BLOCK[None, :]].ravel()
 _NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])  # q_i = p_next(i) x p_prev(i)
-
-# experiment switches (temporary)
-_CFG = {"first": 32, "growth": 2, "sampler": "exact", "lo_skip": False, "gamma_fix": False, "cap": 1024, "lo_margin": -1.0, "lo_top": 1, "irls_stable": False}
-_STATS = []
 
 
 def _tables():
@@ -160,37 +154,6 @@ def _draw_samples(rng, n, count):
     bitgen.state = state
     rng.integers(0, n, size=(used, 4))  # leaves the generator where the old rounds did (buffered half included)
     return rows[source].T
-
-
-def _draw_samples_fast(rng, n, count):
-    """``(4, count)`` indices of 4-point samples (one per column), distinct within a sample and
-    uniform over the 4-subsets, from ``rng``'s raw 64-bit words: each word gives two indices
-    (its 32-bit halves ``u`` scaled to ``floor(u n / 2^32)``, uniform to within ``n / 2^32``),
-    and the rows with a repeated index are dropped, not redrawn (a sample drawn uniformly
-    among the ordered 4-tuples of distinct indices is uniform among the 4-subsets), from one
-    draw with a margin for the expected drops (a second draw in the rare case that it falls
-    short). Half the cost of ``rng.integers`` and no redraw rounds (``ransac.draw_samples``
-    needs seven at n = 20); a different stream from ``draw_samples``, so not the samples of
-    :func:`~.ransac.run_ransac` (:func:`_draw_samples` replays those)."""
-    from .ransac import draw_samples
-
-    if n <= 16:  # few distinct 4-tuples: draw_samples' random keys
-        return draw_samples(rng, n, 4, count).T
-    bitgen = rng.bit_generator
-    p_ok = (n - 1) * (n - 2) * (n - 3) / n**3  # four uniform indices are distinct
-    parts, have = [], 0
-    while have < count:
-        want = count - have
-        k = int(want / p_ok + 3.0 * math.sqrt(want * (1.0 - p_ok)) / p_ok) + 4  # 3 sigma of the drops
-        rows = bitgen.random_raw(2 * k).view(np.uint32).reshape(4, k).astype(np.uint64)
-        rows *= n
-        rows >>= 32
-        rows = rows.view(np.int64)
-        rows = rows[:, ~_repeats(rows)]
-        parts.append(rows)
-        have += rows.shape[1]
-    out = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
-    return out[:, :count]
 
 
 def _preview_cut(ratio, size):
@@ -384,10 +347,11 @@ def _make_refit(S, D, gamma):
     # W11 x'^2 + 2 W12 x' y' + W22 y'^2), are linear in (W11, W12, W22) = (j11, -j01, j00) / det:
     # c = T @ (j00, j11, j01) / det, T (6, 3, N)
     x, y = D
+    # (rows 3 and 4 negated: the sign of their blocks in the normal matrix, ransac._DLT_BLOCK_SIGN)
     T = np.zeros((6, 3, n))
     T[0, 1], T[1, 2], T[2, 0] = 1.0, -1.0, 1.0
-    T[3, 1], T[3, 2] = x, -y
-    T[4, 0], T[4, 2] = y, -x
+    T[3, 1], T[3, 2] = -x, y
+    T[4, 0], T[4, 2] = -y, x
     T[5, 0], T[5, 1], T[5, 2] = y * y, x * x, -2.0 * x * y
     basis = np.stack([np.ones(n), S[0], S[1], x, y])  # (1, x, y, x', y') per pair
     # (j00, j11, j01) from the squares and products of (a0, b0, a1, b1, w): one (3, 7) @ (7, N)
@@ -413,9 +377,7 @@ def _make_refit(S, D, gamma):
             J[0], J[1], J[2] = 1.0, 1.0, 0.0
         coef = (T * J).sum(axis=1)  # (6, N)
         blocks = (weights[:, None, :] * coef) @ ss  # (K, 6, 9)
-        M = blocks.reshape(len(weights), 54)[:, _M_INDEX]
-        M *= _M_SIGN
-        return M.reshape(-1, 9, 9)
+        return blocks.reshape(len(weights), 54)[:, _M_INDEX].reshape(-1, 9, 9)
 
     def refit(weights, h):
         return _smallest_eigenvectors(normal_matrices(weights, h), h)
@@ -446,7 +408,7 @@ def _conditioning(src, dst, func):
 
 
 def homography_ransac(src, dst, threshold, confidence, seed, max_iterations, min_iterations, local_optimization,
-                      min_inliers, progress, cancel, func="ransac_homography"):
+                      min_inliers, progress, cancel, func="ransac_homography", replay=False):
     """The RANSAC of :func:`~.ransac.ransac_homography` on checked ``src, dst (N, 2)`` pixels;
     returns ``(H (3, 3) pixels, normalised as the contract says, inliers (N,) bool)``."""
     from .ransac import _check_options
@@ -455,11 +417,11 @@ def homography_ransac(src, dst, threshold, confidence, seed, max_iterations, min
         func, threshold, confidence, max_iterations, min_iterations)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         return _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, min_iterations,
-                                  local_optimization, min_inliers, progress, cancel, func)
+                                  local_optimization, min_inliers, progress, cancel, func, replay)
 
 
 def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, min_iterations, local_optimization,
-                       min_inliers, progress, cancel, func):
+                       min_inliers, progress, cancel, func, replay):
     from . import ransac as R
 
     n, m = len(src), 4
@@ -474,7 +436,7 @@ def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, mi
     loss_tab, loss_slope, wl_tab, wl_slope = lut["loss"], lut["loss_slope"], lut["w_loss"], lut["w_loss_slope"]
     # the Sampson weights' ratio of the images' pixel scales (see _make_refit): as in
     # ransac._homography_problem, whose refits these reproduce
-    refit = _make_refit(S, D, (t_d / t_s) ** 2 if _CFG["gamma_fix"] else (t_s / t_d) ** 2)
+    refit = _make_refit(S, D, (t_s / t_d) ** 2)
     rng = np.random.default_rng(seed)
 
     def loss_sum(r2):
@@ -504,10 +466,8 @@ def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, mi
             if not new_loss < loss:
                 break
             gain = loss - new_loss
-            stable = _CFG["irls_stable"] and np.array_equal(new_r2 < thr2, r2 < thr2)
             h, r2, w, loss = new[0], new_r2, new_w, new_loss
-            _STATS.append(_)
-            if gain < R._SIGMA_RTOL * loss or stable:
+            if gain < R._SIGMA_RTOL * loss:
                 break
         return h, r2, loss
 
@@ -556,10 +516,10 @@ def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, mi
         cut = max(cut, top - 4.0 * math.sqrt(top * (1.0 - top / R._PREVIEW)) - 1.0)
         return models[counts >= cut]
 
-    batch_cap = min(max(R._MAX_RESIDUALS_PER_BATCH // n, 8), _CFG["cap"])
+    batch_cap = min(max(R._MAX_RESIDUALS_PER_BATCH // n, 8), R._MAX_BATCH)
     best_h, best_score, best_count, best_r2 = None, math.inf, 0, None
     best_raw = math.inf
-    needed, drawn, batch = max_iterations, 0, _CFG["first"]
+    needed, drawn, batch = max_iterations, 0, R._FIRST_BATCH
     while drawn < min(max_iterations, max(needed, min_iterations)):
         # batch sizes as run_ransac: doubling, the rest at once (plus 5 %) when it is at most twice the batch
         target = min(max_iterations, max(needed, min_iterations))
@@ -567,8 +527,8 @@ def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, mi
         if rest <= 2 * batch and needed > min_iterations:
             rest = min(max_iterations, target + math.ceil(R._TAIL_MARGIN * target)) - drawn
         count = int(min(batch_cap, rest if rest <= 2 * batch * (1.0 + R._TAIL_MARGIN) + 1 else batch))
-        batch *= _CFG["growth"]
-        samples = _draw_samples(rng, n, count) if _CFG["sampler"] == "exact" else _draw_samples_fast(rng, n, count)
+        batch *= R._BATCH_GROWTH
+        samples = _draw_samples(rng, n, count)
         drawn += count
         models = _solve_4point(C[:, samples])
         if len(models) > 1 and n > 2 * R._PREVIEW:
@@ -578,23 +538,18 @@ def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, mi
             costs = np.fmin(r2, thr2).sum(axis=1)  # MSAC screens, MAGSAC++ ranks the best three
             top = np.argsort(costs)[:R._MAGSAC_TOP] if len(costs) > R._MAGSAC_TOP else np.arange(len(costs))
             scores = loss_sum(r2[top])
+            k = int(np.argmin(scores))
             improved = False
-            raw0 = best_raw
-            tried = []
-            for k in np.argsort(scores)[:_CFG["lo_top"]].tolist():
-                raw = float(scores[k])
-                if not raw < raw0:
-                    break
-                best_raw = min(raw, best_raw)
-                h, h_r2, score = models[top[k]], r2[top[k]], raw
-                raw_in = h_r2 < thr2
-                if _CFG["lo_skip"]:
-                    if any(np.array_equal(raw_in, t) for t in tried):
-                        continue
-                    tried.append(raw_in)
-                    if best_r2 is not None and np.array_equal(raw_in, best_r2 < thr2):
-                        continue
-                if local_optimization:
+            if scores[k] < best_raw:
+                best_raw = float(scores[k])
+                h, h_r2, score = models[top[k]], r2[top[k]], best_raw
+                # no local optimisation of a hypothesis with the best model's inlier set: its
+                # inner samples come from the same pairs as the best one's did, and the best is
+                # already polished (~0.3 ms a time; on the 15 benchmark pairs x 100 seeds 8 runs
+                # change, all on BostonLib, each by at most 0.01 px and none for the worse)
+                same = (not replay and best_r2 is not None
+                        and np.array_equal(h_r2 < thr2, best_r2 < thr2))
+                if local_optimization and not same:
                     h, h_r2, score = local_optimization_(h, h_r2, score)
                 if score < best_score:
                     best_h, best_score, best_r2, improved = h, score, h_r2, True
