@@ -649,9 +649,14 @@ def _homography_problem(src, dst, func):
     def refit_batch(masks, H):
         # Sampson-weighted DLT (iteratively re-weighted): the algebraic residual e_i = A_i h of
         # a pair (eq. 38-39) is weighted by (J_i J_i^T)^-1, J_i = de_i / d(x, y, x', y') at the
-        # current H in *pixels*, so sum e_i^T (J_i J_i^T)^-1 e_i is the first-order geometric
-        # error of the pairs with noise in both images (Hartley & Zisserman 4.2.6). With noise
-        # in dst only it reduces to the transfer error (weights 1 / w_i^2). The normal matrix
+        # current H, so sum e_i^T (J_i J_i^T)^-1 e_i is the first-order geometric error of the
+        # pairs with noise in both images (Hartley & Zisserman 4.2.6). The derivative in each
+        # image is scaled by its pixels per normalised unit (scale_s, scale_d): the inverse of
+        # the chain rule to pixel noise (units per pixel), i.e. the Sampson weighting for noise
+        # whose std in each image grows as the square of its point spread. The chain rule's
+        # scaling measured slightly less accurate (ransac_h._make_refit gives the numbers), so this
+        # one is kept. With noise in dst only it reduces to the transfer error (weights
+        # 1 / w_i^2). The normal matrix
         # sum A_i^T W_i A_i has 3 x 3 blocks sum c_i s_i s_i^T (s_i = (x, y, 1)), for 6 weights
         # c_i per pair: one (K, 6, N) @ (N, 9) product gives the six blocks of all K matrices.
         H_n = T_d @ H @ T_s_inv

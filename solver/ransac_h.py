@@ -4,8 +4,13 @@ The method is the one of :func:`~.ransac.run_ransac` for homographies (see the m
 docstring of :mod:`.ransac`; robust estimation is beyond the lecture notes, which fit clean
 data, 1.8 / 5.2: Hartley & Zisserman 4.7, MAGSAC++, LO+): the same samples from the same
 random stream, the same MSAC screening, MAGSAC++ ranking of the three best, local optimisation
-(inner LO+ samples, then sigma-consensus++) and stopping rule, so the same models and inlier
-sets as ``run_ransac`` with ``ransac._homography_problem`` (tests/solver/test_ransac_h.py).
+(inner LO+ samples, then sigma-consensus++) and stopping rule, with one difference: a
+hypothesis whose threshold inlier set is the best model's is not locally optimised again (its
+optimisation would start from the pairs the best one's started from, and the best is already
+polished; on the 15 benchmark pairs x 100 seeds this changes 8 of 1500 runs, all on BostonLib,
+by at most 0.01 px and never for the worse). With ``replay=True`` (for the tests) that skip is
+off and the models and inlier sets are those of ``run_ransac`` with
+``ransac._homography_problem`` (tests/solver/test_ransac_h.py).
 It is written for few NumPy calls, because on the usual problem sizes (20 to 500 pairs)
 NumPy's per-call overhead (1-3 us a call), not the arithmetic, is most of the cost:
 
@@ -336,7 +341,15 @@ def _make_refit(S, D, gamma):
     weighted algebraic error is the first-order geometric error with noise in both images
     (Hartley & Zisserman 4.2.6). In normalised coordinates ``J_i J_i^T = A A^T + gamma w^2 I``
     up to a common factor (``A`` the 2 x 2 derivative in the source, ``w`` the third coordinate
-    of the mapped source, ``gamma`` the squared ratio of the images' pixel scales). The normal
+    of the mapped source). For the same pixel noise in both images the chain rule gives
+    ``gamma = (t_dst / t_src)^2`` (``t`` the normalised units per pixel); the loop passes the
+    inverse, ``(t_src / t_dst)^2``, as ``ransac._homography_problem`` does (which scales the
+    derivatives by pixels per unit): that is the exact Sampson weighting for noise whose
+    standard deviation in each image is proportional to the square of that image's point
+    spread. It measured more accurate than the chain rule's (val RMS, 15 benchmark pairs x 100
+    seeds: sum of the per-pair means 35.86 px against 35.97 px; the chain rule's loses on
+    LePoint1, 4.00 -> 4.06, and LePoint3, 5.03 -> 5.10, and wins by at most 0.017 px, LePoint2
+    and WhiteBoard), so it is kept. The normal
     matrix ``sum_i A_i^T W_i A_i`` has 3 x 3 blocks ``sum_i c_i s_i s_i^T`` for six weights
     ``c_i`` per pair (``s_i`` the homogeneous source): one product for all weight vectors; its
     smallest eigenvector is the fit (:func:`_smallest_eigenvectors`).
@@ -410,7 +423,9 @@ def _conditioning(src, dst, func):
 def homography_ransac(src, dst, threshold, confidence, seed, max_iterations, min_iterations, local_optimization,
                       min_inliers, progress, cancel, func="ransac_homography", replay=False):
     """The RANSAC of :func:`~.ransac.ransac_homography` on checked ``src, dst (N, 2)`` pixels;
-    returns ``(H (3, 3) pixels, normalised as the contract says, inliers (N,) bool)``."""
+    returns ``(H (3, 3) pixels, normalised as the contract says, inliers (N,) bool)``.
+    ``replay=True`` runs every local optimisation that ``run_ransac`` runs (see the module
+    docstring), for the same results as it."""
     from .ransac import _check_options
 
     threshold, confidence, max_iterations, min_iterations = _check_options(
@@ -434,8 +449,9 @@ def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, mi
     lut = _tables()
     per_r2 = lut["per_x"] * 0.5 / thr2  # x = r^2 / (2 sigma_max^2), sigma_max = the threshold
     loss_tab, loss_slope, wl_tab, wl_slope = lut["loss"], lut["loss_slope"], lut["w_loss"], lut["w_loss_slope"]
-    # the Sampson weights' ratio of the images' pixel scales (see _make_refit): as in
-    # ransac._homography_problem, whose refits these reproduce
+    # the Sampson weights' ratio of the images' pixel scales (see _make_refit: the inverse of the
+    # chain rule's, measured more accurate): as in ransac._homography_problem, whose refits
+    # these reproduce
     refit = _make_refit(S, D, (t_s / t_d) ** 2)
     rng = np.random.default_rng(seed)
 

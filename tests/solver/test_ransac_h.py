@@ -14,10 +14,11 @@ import pytest
 from solver.homography import apply_homography
 from solver.linalg import normalize_sign_frobenius
 from solver.minimal import homography_4point_batch
-from solver.ransac import _homography_problem, _sigma_terms, draw_samples, ransac_homography, run_ransac
+from solver.ransac import (DEFAULT_MAX_ITERATIONS, _homography_problem, _sigma_terms, draw_samples, ransac_homography,
+                           run_ransac)
 from solver.homography import transfer_error
 from solver.ransac_h import (_LUT_NODES, _draw_samples, _interp, _lut_position, _preview_cut, _residuals,
-                             _smallest_eigenvectors, _solve_4point, _tables)
+                             _smallest_eigenvectors, _solve_4point, _tables, homography_ransac)
 
 
 def _putative(shared_data, name):
@@ -26,17 +27,43 @@ def _putative(shared_data, name):
     return put[:, 3:5].copy(), put[:, 0:2].copy()
 
 
+def _lean(src, dst, seed, replay):
+    return homography_ransac(src, dst, 3.0, 0.999, seed, DEFAULT_MAX_ITERATIONS, 0, True, None, None, None,
+                             replay=replay)
+
+
 @pytest.mark.parametrize(("name", "seed"), [("adam", 0), ("BruggeSquare", 1), ("BostonLib", 0), ("Eiffel", 1),
-                                            ("graf", 2)])
+                                            ("graf", 2), ("BostonLib", 17)])
 def test_lean_loop_gives_the_generic_loops_result(shared_data, name, seed):
-    """Same samples, same decisions: the same H (to rounding) and the same inliers as
-    ``run_ransac`` with the homography problem of ``solver.ransac`` (the implementation the lean
-    loop replaced, kept as this reference)."""
+    """Same samples, same decisions: with ``replay`` (no skipped local optimisations) the same H
+    (to rounding) and the same inliers as ``run_ransac`` with the homography problem of
+    ``solver.ransac`` (the implementation the lean loop replaced, kept as this reference)."""
     src, dst = _putative(shared_data, name)
-    H, inliers = ransac_homography(src, dst, 3.0, seed=seed)
+    H, inliers = _lean(src, dst, seed, replay=True)
     peer = run_ransac(_homography_problem(src, dst, "peer"), 3.0, 0.999, seed)
     np.testing.assert_allclose(H, normalize_sign_frobenius(peer.model), atol=1e-6)
     np.testing.assert_array_equal(inliers, peer.inliers)
+
+
+@pytest.mark.parametrize(("name", "seed", "changes"), [("Eiffel", 1, False), ("graf", 2, False),
+                                                       ("BostonLib", 17, True), ("BostonLib", 91, True)])
+def test_skipping_repeated_local_optimizations_costs_no_accuracy(shared_data, name, seed, changes):
+    """``ransac_homography`` skips the local optimisation of a hypothesis with the best
+    model's inlier set; against ground truth (the validation points under the estimate) that
+    is as accurate as the reference that runs it (most runs are unchanged: ``changes`` marks
+    two of the 8 in 1500 benchmark runs that are not)."""
+    data = np.loadtxt(shared_data / "homography-pairs" / f"{name}_pts.txt")
+    put, val = data[data[:, 6] == 0], data[data[:, 6] == 1]
+    src, dst = put[:, 3:5].copy(), put[:, 0:2].copy()
+
+    def val_rms(H):
+        return float(np.sqrt(np.mean(transfer_error(H, val[:, 3:5], val[:, 0:2]) ** 2)))
+
+    H, inliers = ransac_homography(src, dst, 3.0, seed=seed)
+    H_ref, inliers_ref = _lean(src, dst, seed, replay=True)
+    assert val_rms(H) <= val_rms(H_ref) + 1e-3
+    assert abs(int(inliers.sum()) - int(inliers_ref.sum())) <= 2
+    assert (np.abs(H - H_ref).max() > 1e-9) == changes
 
 
 def test_lean_loop_without_local_optimization_matches_the_generic_loop(shared_data):
