@@ -41,30 +41,30 @@ more than 0.1 in a channel (the red box painted on the cube, silhouettes).
 Measured (2-core machine, quiet, 2026-12-13; ``make bench-bake``, bpy 4.5.4, NumPy 1.26):
 
     with the box     time s  same/this  single/this  PSNR dB  wrong
-    ours blend 1 th    4.45      16.0       0.76       60.0     182
-    ours blend 2 th    3.02      23.6       1.12       60.0     182
-    ours best 2 th     2.52      28.2       1.34       60.1     182
-    Cycles single      3.38      21.1       1.00       48.7     449
-    Cycles same job   71.23      1.00       0.05       48.8    1517
+    ours blend 1 th    4.00      20.0       0.95       60.0     182
+    ours blend 2 th    2.81      28.5       1.36       60.0     182
+    ours best 2 th     3.09      25.8       1.23       60.1     182
+    Cycles single      3.81      21.0       1.00       48.7     449
+    Cycles same job   79.84      1.00       0.05       48.8    1517
     --no-occluder
-    ours blend 2 th    2.24      22.1       1.28       83.0       0
-    ours best 2 th     1.75      28.3       1.64      111.4       0
-    Cycles single      2.87      17.3       1.00      105.6       0
-    Cycles same job   49.63      1.00       0.06       82.1       0
+    ours blend 2 th    1.70      22.2       1.37       83.0       0
+    ours best 2 th     1.36      27.7       1.71      111.4       0
+    Cycles single      2.32      16.2       1.00      105.6       0
+    Cycles same job   37.64      1.00       0.06       82.1       0
 
-Ours blend is 22-24x faster than Cycles doing the same job, at better PSNR (60.0 against 48.8 dB;
-83.0 against 82.1 without the box): the Cycles same-job result has no eroded-edge rule, so
-texels next to an occluding silhouette take a mix of both colours, and faces seen at grazing
-angles keep weight. Against the single projection bake, which does less, ours is 1.1-1.3x
-(blend) to 1.3-1.6x (best) faster, and 11 dB better with the box (the single bake paints it
-onto the cube; on the lone cube the single bake's 105.6 dB and ours' 83.0 dB are both far
-beyond visible). The --no-occluder rows are from a run before the same-job bake moved its
-projection from the lights into the materials (same texture, same bake count). Times vary by
-up to 1.5x between runs on this shared machine (other runs: Cycles same job 53.9 s and 80.5 s,
-ours blend 2 threads 3.3 s and 2.9 s); the ratios within a run are what to compare. Memory: ours
-144 MiB peak with the 64 MiB of outputs (195 MiB with 2 threads); Blender 2.9 GiB (its RGBA
-copies of the photos) and 0.8 GiB of Cycles device memory. ``--small`` (512^2 from 1 MP):
-ours blend 0.95 s, Cycles single 0.19 s, Cycles same job 4.8 s (fixed costs dominate there).
+Ours blend is 22-28x faster than Cycles doing the same job (20x on one thread), at better PSNR
+(60.0 against 48.8 dB; 83.0 against 82.1 without the box): the Cycles same-job result has no
+eroded-edge rule, so texels next to an occluding silhouette take a mix of both colours, and
+faces seen at grazing angles keep weight. Against the single projection bake, which does less,
+ours is 1.4x (blend) to 1.2-1.7x (best) faster, and 11 dB better with the box (the single bake
+paints it onto the cube; on the lone cube the single bake's 105.6 dB and ours' 83.0 dB are both
+far beyond visible). Times vary by up to 1.5x between runs on this shared machine (other runs:
+Cycles same job 53.9 s and 71.2 s, ours blend 2 threads 3.3 s and 3.0 s, same-job ratios 16x to
+24x); the ratios within a run are what to compare. Memory: ours 144 MiB peak with the 64 MiB of
+outputs (195 MiB with 2 threads); Blender 2.9 GiB (its RGBA copies of the photos) and 0.8 GiB of
+Cycles device memory (what the single bake reports; the DIFFUSE bakes' status line gives none).
+``--small`` (512^2 from 1 MP): ours blend 0.95 s, Cycles single 0.19 s, Cycles same job 4.8 s
+(fixed costs dominate there).
 
     make bench-bake                                    # .venv/bpy45/bin/python bench/bake.py
     .venv/bpy45/bin/python bench/bake.py --small       # 512^2 from 6 x 1 MP, quick check
