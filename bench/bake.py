@@ -58,11 +58,14 @@ eroded-edge rule, so texels next to an occluding silhouette take a mix of both c
 faces seen at grazing angles keep weight. Against the single projection bake, which does less,
 ours is 1.4x (blend) to 1.2-1.7x (best) faster, and 11 dB better with the box (the single bake
 paints it onto the cube; on the lone cube the single bake's 105.6 dB and ours' 83.0 dB are both
-far beyond visible). Times vary by up to 1.5x between runs on this shared machine (other runs:
-Cycles same job 53.9 s and 71.2 s, ours blend 2 threads 3.3 s and 3.0 s, same-job ratios 16x to
-24x); the ratios within a run are what to compare. Memory: ours 144 MiB peak with the 64 MiB of
-outputs (195 MiB with 2 threads); Blender 2.9 GiB (its RGBA copies of the photos) and 0.8 GiB of
-Cycles device memory (what the single bake reports; the DIFFUSE bakes' status line gives none).
+far beyond visible). The same job's 6 colour bakes alone take about half of it (a later run:
+35.0 s of 66.2 s, 10.3x ours blend on 2 threads): a bound for any Cycles setup that needs one
+such bake per photo, even one that could do without the weight bakes. Times vary by up to 1.5x
+between runs on this shared machine (other runs: Cycles same job 53.9 s to 71.2 s, ours blend
+on 2 threads 3.0 s to 3.4 s, same-job ratios 16x to 24x); the ratios within a run are what to
+compare. Memory: ours 144 MiB peak with the 64 MiB of outputs (195 MiB with 2 threads);
+Blender 2.9 GiB (its RGBA copies of the photos) and 0.8 GiB of Cycles device memory (what the
+single bake reports; the DIFFUSE bakes' status line gives none).
 ``--small`` (512^2 from 1 MP): ours blend 0.95 s, Cycles single 0.19 s, Cycles same job 4.8 s
 (fixed costs dominate there).
 
@@ -243,10 +246,14 @@ def main():
               f"(the fastest is in the table); peak memory Blender {single['blender_peak_mib']:.0f} MiB, "
               f"Cycles device {single['cycles_peak_mib']:.0f} MiB; not timed: setup {single['setup']:.1f} s, "
               f"readback {single['readback']:.2f} s")
+        colour_only = sum(same["calls"][0::2])  # the colour x weight bakes; the weight bakes are the others
+        device = same["cycles_peak_mib"]
         print(f"Cycles same job: {len(same['calls'])} bake calls, {sum(same['calls']):.2f} s of "
-              f"{same['bake']:.2f} s (the rest: read-backs and sums); peak memory Blender "
-              f"{same['blender_peak_mib']:.0f} MiB, Cycles device {same['cycles_peak_mib']:.0f} MiB; "
-              f"not timed: setup {same['setup']:.1f} s")
+              f"{same['bake']:.2f} s (the rest: read-backs and sums); its {len(same['calls']) // 2} colour bakes "
+              f"alone {colour_only:.2f} s ({colour_only / results[1][3]:.1f}x ours blend on 2 threads: a bound "
+              f"for any Cycles setup that needs one such bake per photo); peak memory Blender "
+              f"{same['blender_peak_mib']:.0f} MiB, Cycles device "
+              f"{f'{device:.0f} MiB' if device > 0 else 'not reported'}; not timed: setup {same['setup']:.1f} s")
 
 
 if __name__ == "__main__":
