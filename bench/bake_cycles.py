@@ -141,15 +141,20 @@ def _camera_uv(tree, n, cam, empty):
     return u, v, n.op("LESS_THAN", zb, 0.0)
 
 
-def _projection_material(name, cam, image, target, empty):
-    """Emission material: colour of ``image`` at the projection of the shading point by ``cam``."""
+def _empty_material(name):
+    """A new node material with no nodes: ``(material, node tree, _Nodes of it)``."""
     import bpy
 
     mat = bpy.data.materials.new(name)
     mat.use_nodes = True
     tree = mat.node_tree
     tree.nodes.clear()
-    n = _Nodes(tree)
+    return mat, tree, _Nodes(tree)
+
+
+def _projection_material(name, cam, image, target, empty):
+    """Emission material: colour of ``image`` at the projection of the shading point by ``cam``."""
+    mat, tree, n = _empty_material(name)
     u, v, _ = _camera_uv(tree, n, cam, empty)
     emit = tree.nodes.new("ShaderNodeEmission")
     emit.inputs["Strength"].default_value = 1.0
@@ -169,13 +174,7 @@ def _weighted_photo_material(name, cam, image, target, empty, border_px=4.0):
     one (a Linear lookup alone would also colour half a pixel beyond the border, where the
     weight is 0).
     """
-    import bpy
-
-    mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
-    tree = mat.node_tree
-    tree.nodes.clear()
-    n = _Nodes(tree)
+    mat, tree, n = _empty_material(name)
     u, v, front = _camera_uv(tree, n, cam, empty)
     w, h = cam.width, cam.height
     border = n.op("MINIMUM", n.op("MINIMUM", n.mul(u, w), n.add(w, n.mul(u, -w))),
