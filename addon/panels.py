@@ -15,14 +15,30 @@ def _project(context):
     return getattr(context.scene, "epipole", None)
 
 
-class EPIPOLE_PT_main(bpy.types.Panel):
+class _Sidebar:
+    """The attributes every Epipole panel shares: a sidebar tab of its own (mixin, before Panel)."""
+
+    bl_region_type = "UI"
+    bl_category = "Epipole"
+
+
+class _ViewportSection(_Sidebar):
+    """A section of the 3D viewport panel (under EPIPOLE_PT_main)."""
+
+    bl_space_type = "VIEW_3D"
+    bl_parent_id = "EPIPOLE_PT_main"
+
+
+class _ClipSidebar(_Sidebar):
+    bl_space_type = "CLIP_EDITOR"
+
+
+class EPIPOLE_PT_main(_Sidebar, bpy.types.Panel):
     """Entry point of the add-on in the 3D viewport sidebar."""
 
     bl_idname = "EPIPOLE_PT_main"
     bl_label = "Epipole"
     bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Epipole"
 
     def draw(self, context):
         layout = self.layout
@@ -47,13 +63,9 @@ class EPIPOLE_UL_photos(bpy.types.UIList):
             row.label(text=f"{item.rms:.2f} px")
 
 
-class EPIPOLE_PT_photos(bpy.types.Panel):
+class EPIPOLE_PT_photos(_ViewportSection, bpy.types.Panel):
     bl_idname = "EPIPOLE_PT_photos"
     bl_label = "Photos"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Epipole"
-    bl_parent_id = "EPIPOLE_PT_main"
 
     def draw(self, context):
         layout = self.layout
@@ -85,13 +97,9 @@ class EPIPOLE_PT_photos(bpy.types.Panel):
                     box.label(text=f"Lens: {group.focal_source}")
 
 
-class EPIPOLE_PT_project_files(bpy.types.Panel):
+class EPIPOLE_PT_project_files(_ViewportSection, bpy.types.Panel):
     bl_idname = "EPIPOLE_PT_project_files"
     bl_label = "Project File"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Epipole"
-    bl_parent_id = "EPIPOLE_PT_main"
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
@@ -101,14 +109,11 @@ class EPIPOLE_PT_project_files(bpy.types.Panel):
         self.layout.operator("epipole.load_result", icon="IMPORT", text="Apply Result File")
 
 
-class EPIPOLE_PT_clip_points(bpy.types.Panel):
+class EPIPOLE_PT_clip_points(_ClipSidebar, bpy.types.Panel):
     """Points of the project in the Movie Clip Editor sidebar."""
 
     bl_idname = "EPIPOLE_PT_clip_points"
     bl_label = "Epipole Points"
-    bl_space_type = "CLIP_EDITOR"
-    bl_region_type = "UI"
-    bl_category = "Epipole"
 
     def draw(self, context):
         from . import bridge  # not at module level: keeps import of this module light
@@ -210,24 +215,17 @@ def _draw_solve(layout, context):
         box.label(text=f"known {p.name}: ({p.control[0]:.3g}, {p.control[1]:.3g}, {p.control[2]:.3g})")
 
 
-class EPIPOLE_PT_solve(bpy.types.Panel):
+class EPIPOLE_PT_solve(_ViewportSection, bpy.types.Panel):
     bl_idname = "EPIPOLE_PT_solve"
     bl_label = "Solve"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Epipole"
-    bl_parent_id = "EPIPOLE_PT_main"
 
     def draw(self, context):
         _draw_solve(self.layout, context)
 
 
-class EPIPOLE_PT_clip_solve(bpy.types.Panel):
+class EPIPOLE_PT_clip_solve(_ClipSidebar, bpy.types.Panel):
     bl_idname = "EPIPOLE_PT_clip_solve"
     bl_label = "Epipole Solve"
-    bl_space_type = "CLIP_EDITOR"
-    bl_region_type = "UI"
-    bl_category = "Epipole"
 
     def draw(self, context):
         ep = _project(context)
@@ -276,13 +274,9 @@ def _draw_panorama(layout, context):
             layout.label(text=w.name)
 
 
-class EPIPOLE_PT_panorama(bpy.types.Panel):
+class EPIPOLE_PT_panorama(_ViewportSection, bpy.types.Panel):
     bl_idname = "EPIPOLE_PT_panorama"
     bl_label = "Panorama"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Epipole"
-    bl_parent_id = "EPIPOLE_PT_main"
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
@@ -292,15 +286,11 @@ class EPIPOLE_PT_panorama(bpy.types.Panel):
 # --------------------------------------------------------------------------- surfaces
 
 
-class EPIPOLE_PT_surfaces(bpy.types.Panel):
+class EPIPOLE_PT_surfaces(_ViewportSection, bpy.types.Panel):
     """Meshes from the solved points and textures baked from the photos (addon/surfaces.py)."""
 
     bl_idname = "EPIPOLE_PT_surfaces"
     bl_label = "Surfaces"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Epipole"
-    bl_parent_id = "EPIPOLE_PT_main"
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):

@@ -14,6 +14,14 @@ def test_panel_is_registered_in_the_viewport_sidebar(bpy, dev_addon):
     panel = bpy.types.EPIPOLE_PT_main
     assert (panel.bl_space_type, panel.bl_region_type, panel.bl_category) == ("VIEW_3D", "UI", "Epipole")
     assert DEV_ADDON in bpy.context.preferences.addons
+    # the sections under it and the Movie Clip Editor panels (their attributes come from mixins)
+    for name in ("photos", "project_files", "solve", "panorama", "surfaces"):
+        sub = getattr(bpy.types, f"EPIPOLE_PT_{name}")
+        assert (sub.bl_space_type, sub.bl_region_type, sub.bl_category, sub.bl_parent_id) == (
+            "VIEW_3D", "UI", "Epipole", "EPIPOLE_PT_main"), name
+    for name in ("clip_points", "clip_solve"):
+        sub = getattr(bpy.types, f"EPIPOLE_PT_{name}")
+        assert (sub.bl_space_type, sub.bl_region_type, sub.bl_category) == ("CLIP_EDITOR", "UI", "Epipole"), name
 
 
 def test_panel_draws_version_from_manifest(bpy, dev_addon):
