@@ -169,8 +169,8 @@ def _weighted_photo_material(name, cam, image, target, empty, border_px=4.0):
     """Diffuse material whose colour is ``image`` projected by ``cam`` times the weight's
     border feather (with ``image=None``: the feather alone, for the weight-only bake).
 
-    The feather is ours (``bake._weights``): 0 beyond half a pixel from the photo's border and
-    behind the camera, ramping to 1 over ``border_px`` pixels. Both bakes of a photo use the same
+    The feather is ours (``bake._weights``): 0 beyond half a pixel from the photo's border,
+    behind the camera and on faces turned away from it, ramping to 1 over ``border_px`` pixels. Both bakes of a photo use the same
     one (a Linear lookup alone would also colour half a pixel beyond the border, where the
     weight is 0).
     """
@@ -182,6 +182,17 @@ def _weighted_photo_material(name, cam, image, target, empty, border_px=4.0):
     feather = n.mul(n.add(border, -0.5), 1.0 / border_px)
     feather.node.use_clamp = True
     feather = n.mul(feather, front)
+    # 0 on faces turned away from the camera centre (Blender 5.0's bakes light them from behind)
+    geometry = tree.nodes.new("ShaderNodeNewGeometry")
+    to_camera = tree.nodes.new("ShaderNodeVectorMath")
+    to_camera.operation = "SUBTRACT"
+    to_camera.inputs[0].default_value = [float(c) for c in cam.center]
+    tree.links.new(geometry.outputs["Position"], to_camera.inputs[1])
+    facing = tree.nodes.new("ShaderNodeVectorMath")
+    facing.operation = "DOT_PRODUCT"
+    tree.links.new(to_camera.outputs["Vector"], facing.inputs[0])
+    tree.links.new(geometry.outputs["Normal"], facing.inputs[1])
+    feather = n.mul(feather, n.op("GREATER_THAN", facing.outputs["Value"], 0.0))
     diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
     if image is not None:
         scale = tree.nodes.new("ShaderNodeVectorMath")

@@ -12,9 +12,11 @@ textured cube with a red box between photo 0 and the cube; 6 photos of 320 x 240
 
 The bakes reset Blender to factory settings, so they run in a subprocess
 (``blender_scripts/bake_cycles_peer.py``). Blender 4.5 only: the benchmark runs on 4.5
-(``make bench-bake``). In 5.0 the same bakes come out at 33.0 dB: there the photos' lights also
-reach faces turned away from them and the box casts no shadow on the cube in photo 0's bake
-(3903 lit texels on the face it hides, against 1669 in 4.5); not investigated further.
+(``make bench-bake``). In 5.0 the same bakes come out at 33.8 dB: its bakes light faces from
+behind (a plane lit from behind: 0.04 in 5.0, 0 in 4.5; the materials now mask faces turned away
+from the camera, which took 5.0 from 33.0 dB) and, in photo 0's bake, light the part of the cube the
+box hides (3903 lit texels on that face, against 1669 in 4.5): a shadow ray through a face from its
+back seems not to count there; not investigated further.
 """
 
 import json
