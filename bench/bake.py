@@ -65,7 +65,9 @@ between runs on this shared machine (other runs: Cycles same job 53.9 s to 71.2 
 on 2 threads 3.0 s to 3.4 s, same-job ratios 16x to 24x); the ratios within a run are what to
 compare. Memory: ours 144 MiB peak with the 64 MiB of outputs (195 MiB with 2 threads);
 Blender 2.9 GiB (its RGBA copies of the photos) and 0.8 GiB of Cycles device memory (what the
-single bake reports; the DIFFUSE bakes' status line gives none).
+single bake reports; the DIFFUSE bakes' status line gives none). A run after the same-job
+materials got their facing mask (same textures on 4.5): ours blend 1.99 s on 2 threads, Cycles
+single 2.78 s (1.39x), same job 43.3 s (21.7x; its colour bakes 22.0 s, 11.0x).
 ``--small`` (512^2 from 1 MP): ours blend 0.95 s, Cycles single 0.19 s, Cycles same job 4.8 s
 (fixed costs dominate there).
 

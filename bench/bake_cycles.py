@@ -170,9 +170,9 @@ def _weighted_photo_material(name, cam, image, target, empty, border_px=4.0):
     border feather (with ``image=None``: the feather alone, for the weight-only bake).
 
     The feather is ours (``bake._weights``): 0 beyond half a pixel from the photo's border,
-    behind the camera and on faces turned away from it, ramping to 1 over ``border_px`` pixels. Both bakes of a photo use the same
-    one (a Linear lookup alone would also colour half a pixel beyond the border, where the
-    weight is 0).
+    behind the camera and on faces turned away from it, ramping to 1 over ``border_px``
+    pixels. Both bakes of a photo use the same one (a Linear lookup alone would also colour
+    half a pixel beyond the border, where the weight is 0).
     """
     mat, tree, n = _empty_material(name)
     u, v, front = _camera_uv(tree, n, cam, empty)
