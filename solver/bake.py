@@ -43,7 +43,7 @@ import time
 
 import numpy as np
 
-from .distortion import full_coefficients
+from .distortion import distort_xy
 from .errors import Cancelled, InvalidInput, NotEnoughData
 from .raster import DEFAULT_BUDGET, depth_buffer, first_per_pixel, rasterize
 from .validation import as_points
@@ -55,7 +55,7 @@ class _PhotoData:
     """Per-photo state of a bake: camera, image, eroded depth buffer, and the float32 constants
     of the texel projection (:func:`_weights`)."""
 
-    __slots__ = ("camera", "image", "width", "height", "buffer", "sx", "sy", "center", "R32", "t32", "lens",
+    __slots__ = ("camera", "image", "width", "height", "buffer", "sx", "sy", "center", "R32", "t32",
                  "fx", "fy", "skew", "cx", "cy", "plane")
 
     def __init__(self, camera, image, buffer, sx, sy):
@@ -67,8 +67,6 @@ class _PhotoData:
         self.center = camera.center
         self.R32 = np.asarray(camera.R, dtype=np.float32)
         self.t32 = np.asarray(camera.t, dtype=np.float32)[:, None]
-        coeffs = [float(c) for c in full_coefficients(camera.dist)]
-        self.lens = coeffs if any(coeffs) else None  # (k1, k2, p1, p2, k3)
         K = camera.K
         self.fx, self.fy, self.skew, self.cx, self.cy = (float(K[0, 0]), float(K[1, 1]), float(K[0, 1]),
                                                          float(K[0, 2]), float(K[1, 2]))
@@ -223,25 +221,7 @@ def _weights(photo, X, f, texel_area, near, depth_tolerance, min_cos, border_px)
     inv_z = np.divide(1.0, z, out=np.full(n, np.nan, dtype=np.float32), where=front)
     xn = x * inv_z
     yn = y * inv_z
-    if photo.lens is not None:
-        k1, k2, p1, p2, k3 = photo.lens
-        r2 = xn * xn
-        r2 += yn * yn
-        radial = r2 * np.float32(k3)
-        radial += np.float32(k2)
-        radial *= r2
-        radial += np.float32(k1)
-        radial *= r2
-        radial += np.float32(1.0)
-        xy2 = xn * yn
-        xy2 *= np.float32(2.0)
-        xd = xn * radial
-        yd = yn * radial
-        if p1 or p2:
-            xd += np.float32(p1) * xy2 + np.float32(p2) * (r2 + np.float32(2.0) * xn * xn)
-            yd += np.float32(p1) * (r2 + np.float32(2.0) * yn * yn) + np.float32(p2) * xy2
-    else:
-        xd, yd = xn, yn
+    xd, yd = distort_xy(xn, yn, photo.camera.dist)
     u = xd * np.float32(photo.fx)
     if photo.skew:
         u += np.float32(photo.skew) * yd

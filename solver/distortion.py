@@ -22,18 +22,25 @@ def full_coefficients(dist):
     return np.array(dist + (0.0,) * (5 - len(dist)))
 
 
+def distort_xy(x, y, dist):
+    """:func:`distort` on separate coordinate arrays ``x, y`` of any one shape; keeps their
+    dtype (float32 stays float32: the coefficients enter as Python floats)."""
+    if len(dist) == 0:
+        return x, y
+    k1, k2, p1, p2, k3 = (float(c) for c in full_coefficients(dist))
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return xd, yd
+
+
 def distort(xn, dist):
     """Apply distortion to normalised points ``(..., 2)``; returns the distorted ``(..., 2)``."""
     xn = np.asarray(xn, dtype=np.float64)
     if len(dist) == 0:
         return xn.copy()
-    k1, k2, p1, p2, k3 = full_coefficients(dist)
-    x, y = xn[..., 0], xn[..., 1]
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    return np.stack([xd, yd], axis=-1)
+    return np.stack(distort_xy(xn[..., 0], xn[..., 1], dist), axis=-1)
 
 
 def undistort(xd, dist, iterations=20):
