@@ -236,6 +236,19 @@ def _float_image(name, pixels_rgb):
     return img
 
 
+def _camera_empty(scene, cam, name):
+    """An Empty at the Blender pose of the solver camera ``cam`` (its Object coordinates are the
+    Blender camera frame), linked to ``scene``."""
+    import bpy
+    from mathutils import Matrix
+
+    empty = bpy.data.objects.new(name, None)
+    loc, rot = blender_pose_from_camera(cam)
+    empty.matrix_world = Matrix(blender_matrix_world(loc, rot).tolist())  # rows
+    scene.collection.objects.link(empty)
+    return empty
+
+
 def _mesh_object(scene, vertices, faces, uvs):
     """The benchmark mesh as one selected, active object (per-corner UVs as given)."""
     import bpy
@@ -309,7 +322,6 @@ def cycles_projection_bake(vertices, faces, uvs, photos, size, face_photo, *, ma
     Blender reports (``blender_peak_mib``: its allocator; ``cycles_peak_mib``: Cycles' device).
     """
     import bpy
-    from mathutils import Matrix
 
     W, H = size
     t0 = time.perf_counter()
@@ -319,10 +331,7 @@ def cycles_projection_bake(vertices, faces, uvs, photos, size, face_photo, *, ma
     obj = _mesh_object(scene, vertices, faces, uvs)
     mesh = obj.data
     for j, (cam, pixels) in enumerate(photos):
-        empty = bpy.data.objects.new(f"camera_{j}", None)
-        loc, rot = blender_pose_from_camera(cam)
-        empty.matrix_world = Matrix(blender_matrix_world(loc, rot).tolist())  # rows
-        scene.collection.objects.link(empty)
+        empty = _camera_empty(scene, cam, f"camera_{j}")
         image = _float_image(f"photo_{j}", pixels)
         mesh.materials.append(_projection_material(f"project_{j}", cam, image, target, empty))
     mesh.polygons.foreach_set("material_index", np.asarray(face_photo, dtype=np.int32))
@@ -340,8 +349,7 @@ def cycles_projection_bake(vertices, faces, uvs, photos, size, face_photo, *, ma
     return texture, {"setup": setup, "bake": min(seconds), "calls": seconds, "readback": readback, **_peaks(log)}
 
 
-def cycles_visibility_blend_bake(vertices, faces, uvs, photos, size, *, margin=4, threads=2, strength=1000.0,
-                                 layers=False):
+def cycles_visibility_blend_bake(vertices, faces, uvs, photos, size, *, margin=4, threads=2, strength=1000.0):
     """The same job as ``bake_texture(mode="blend")`` done with Cycles: visibility and weights.
 
     Cycles has no shader node that tests whether a surface point is visible from a point, but a
@@ -363,11 +371,9 @@ def cycles_visibility_blend_bake(vertices, faces, uvs, photos, size, *, margin=4
     Returns ``(texture (H, W, 3) float32 top row first, info)``: ``bake`` is the whole job in
     seconds (every bake call, the read-backs and the NumPy sums: what it takes to get the
     texture), ``calls`` the bake calls, ``setup`` (scene, lights, images, materials; not timed
-    as the bake) and the peak memory of :func:`cycles_projection_bake`; with ``layers``, also
-    ``A`` and ``B``, the per-photo bakes.
+    as the bake) and the peak memory of :func:`cycles_projection_bake`.
     """
     import bpy
-    from mathutils import Matrix
 
     W, H = size
     t0 = time.perf_counter()
@@ -383,10 +389,7 @@ def cycles_visibility_blend_bake(vertices, faces, uvs, photos, size, *, margin=4
     obj = _mesh_object(scene, vertices, faces, uvs)
     per_photo = []
     for j, (cam, pixels) in enumerate(photos):
-        empty = bpy.data.objects.new(f"camera_{j}", None)
-        loc, rot = blender_pose_from_camera(cam)
-        empty.matrix_world = Matrix(blender_matrix_world(loc, rot).tolist())  # rows
-        scene.collection.objects.link(empty)
+        empty = _camera_empty(scene, cam, f"camera_{j}")
         light = _point_light(f"light_{j}", cam.center, strength)
         scene.collection.objects.link(light)
         image = _float_image(f"photo_{j}", pixels)
@@ -397,7 +400,7 @@ def cycles_visibility_blend_bake(vertices, faces, uvs, photos, size, *, margin=4
     setup = time.perf_counter() - t0
     acc = np.zeros((H, W, 3), dtype=np.float32)
     wsum = np.zeros((H, W), dtype=np.float32)
-    seconds, log, info_layers = [], "", {}
+    seconds, log = [], ""
     t_job = time.perf_counter()
     for light, colour_mat, weight_mat in per_photo:
         light.hide_render = False
@@ -407,8 +410,6 @@ def cycles_visibility_blend_bake(vertices, faces, uvs, photos, size, *, margin=4
             seconds.append(sec)
             log += text
             baked = _read_image(target)
-            if layers:
-                info_layers.setdefault("A" if mat is colour_mat else "B", []).append(baked)
             if mat is colour_mat:
                 acc += baked
             else:
@@ -418,7 +419,7 @@ def cycles_visibility_blend_bake(vertices, faces, uvs, photos, size, *, margin=4
     texture = np.zeros((H, W, 3), dtype=np.float32)
     texture[seen] = acc[seen] / wsum[seen][:, None]
     job = time.perf_counter() - t_job
-    return texture, {"setup": setup, "bake": job, "calls": seconds, **_peaks(log), **info_layers}
+    return texture, {"setup": setup, "bake": job, "calls": seconds, **_peaks(log)}
 
 
 @contextlib.contextmanager
