@@ -55,9 +55,9 @@ low inlier ratios):
   uses a linear refit, two more steps with the exact Sampson refit). For poses (PnP): the
   LO+ iterated least squares, then least squares on all inliers until the inlier set is
   stable. The least-squares fits are re-weighted so they minimise the geometric error the
-  threshold is about, not the algebraic one: the DLT rows of a pair by the inverse of the
-  covariance of its algebraic residual (the Sampson error), the 8-point rows by the Sampson
-  denominator; the essential matrix and the pose are refined by Levenberg-Marquardt on the
+  threshold is about, not the algebraic one: the DLT rows of a pair by ``1 / w^2`` (``w`` the
+  third coordinate of the mapped source, which makes them the transfer error), the 8-point
+  rows by the Sampson denominator; the essential matrix and the pose are refined by Levenberg-Marquardt on the
   Sampson / reprojection error itself. The returned inlier mask is the hard one (within
   ``threshold``) of the final model.
 
@@ -598,7 +598,6 @@ _row_block, _row_in = np.arange(9) // 3, np.arange(9) % 3
 _DLT_COEF = _DLT_BLOCK[_row_block[:, None], _row_block[None, :]].ravel()
 _DLT_SIGN = _DLT_BLOCK_SIGN[_row_block[:, None], _row_block[None, :]].ravel()
 _DLT_SS = (3 * _row_in[:, None] + _row_in[None, :]).ravel()
-_AB_ROW, _AB_COL = np.array([0, 0, 1, 1]), np.array([0, 1, 0, 1])
 
 
 def _homography_problem(src, dst, func):
@@ -610,7 +609,6 @@ def _homography_problem(src, dst, func):
     dst_n, T_d = _normalized(dst, "dst", func)
     T_d_inv = np.linalg.inv(T_d)
     T_s_inv = np.linalg.inv(T_s)
-    scale_s, scale_d = 1.0 / T_s[0, 0], 1.0 / T_d[0, 0]  # pixels per normalised unit
     src_h = homogeneous(src)
     src_nh = homogeneous(src_n)
     ss = (src_nh[:, :, None] * src_nh[:, None, :]).reshape(n, 9)  # s_i s_i^T, for the normal matrices
@@ -626,10 +624,9 @@ def _homography_problem(src, dst, func):
 
     src_hT = np.ascontiguousarray(src_h.T)  # (3, N): one matmul per batch of models
     dst_x, dst_y = dst[:, 0].copy(), dst[:, 1].copy()
-    # per-pair constants of refit_batch's Sampson weights (normalised dst coordinates)
+    # per-pair constants of refit_batch's normal matrices (normalised dst coordinates)
     x_d, y_d = dst_n[:, 0].copy(), dst_n[:, 1].copy()
-    dst_rows = np.stack([x_d, x_d, y_d, y_d])
-    xx_d, xy2_d, yy_d = x_d * x_d, 2.0 * x_d * y_d, y_d * y_d
+    coef_dlt = np.stack([np.ones(n), np.zeros(n), np.ones(n), x_d, y_d, x_d * x_d + y_d * y_d])
 
     def residuals(H, idx=slice(None)):
         # the hot loop's cost: in-place arithmetic, no temporaries beyond two (K, N) arrays. A
@@ -647,35 +644,22 @@ def _homography_problem(src, dst, func):
         return ex
 
     def refit_batch(masks, H):
-        # Sampson-weighted DLT (iteratively re-weighted): the algebraic residual e_i = A_i h of
-        # a pair (eq. 38-39) is weighted by (J_i J_i^T)^-1, J_i = de_i / d(x, y, x', y') at the
-        # current H, so sum e_i^T (J_i J_i^T)^-1 e_i is the first-order geometric error of the
-        # pairs with noise in both images (Hartley & Zisserman 4.2.6). The derivative in each
-        # image is scaled by its pixels per normalised unit (scale_s, scale_d): the inverse of
-        # the chain rule to pixel noise (units per pixel), i.e. the Sampson weighting for noise
-        # whose std in each image grows as the square of its point spread. The chain rule's
-        # scaling measured slightly less accurate (ransac_h._make_refit gives the numbers), so this
-        # one is kept. With noise in dst only it reduces to the transfer error (weights
-        # 1 / w_i^2). The normal matrix
-        # sum A_i^T W_i A_i has 3 x 3 blocks sum c_i s_i s_i^T (s_i = (x, y, 1)), for 6 weights
-        # c_i per pair: one (K, 6, N) @ (N, 9) product gives the six blocks of all K matrices.
+        # DLT re-weighted for the transfer error: the algebraic residual e_i = A_i h of a pair
+        # (eq. 38-39) is w_i (dst_i - H(src_i)) with w_i the third coordinate of H s_i, so the
+        # weights 1 / w_i^2 at the current H make sum |e_i|^2 / w_i^2 the one-sided transfer
+        # error that the threshold and the MAGSAC++ loss measure (Hartley & Zisserman 4.2.6,
+        # noise in dst only). This replaced a Sampson weighting with noise in both images
+        # (source derivative terms included): on the 15 benchmark pairs x 100 seeds the sum of
+        # the per-pair mean validation errors went from 35.86 to 35.41 px (ransac_h._make_refit).
+        # The normal matrix sum A_i^T A_i / w_i^2 has 3 x 3 blocks sum c_i s_i s_i^T
+        # (s_i = (x, y, 1)), for 6 constants c_i per pair: one (K, 6, N) @ (N, 9) product gives
+        # the six blocks of all K matrices.
         H_n = T_d @ H @ T_s_inv
         H_n = H_n / np.linalg.norm(H_n)
-        w = src_nh @ H_n[2]
-        # rows a0, b0, a1, b1 = (H_n[r, c] - d_r H_n[2, c]) * scale_s for (r, c) = (0, 0), (0, 1),
-        # (1, 0), (1, 1), d_0 = x', d_1 = y': one (4, N) expression instead of four
-        ab = H_n[_AB_ROW, _AB_COL][:, None] - dst_rows * H_n[2, _AB_COL][:, None]
-        ab *= scale_s
-        sq = ab * ab
-        wd2 = (w * scale_d) ** 2
-        j00, j01, j11 = sq[0] + sq[1] + wd2, ab[0] * ab[2] + ab[1] * ab[3], sq[2] + sq[3] + wd2
-        det = j00 * j11 - j01 * j01
-        if not (np.isfinite(det).all() and (det > 1e-12 * np.abs(det).max()).all()):
-            w11, w12, w22 = np.ones(n), np.zeros(n), np.ones(n)
-        else:
-            w11, w12, w22 = j11 / det, -j01 / det, j00 / det
-        coef = np.stack([w11, w12, w22, w11 * x_d + w12 * y_d, w12 * x_d + w22 * y_d,
-                         w11 * xx_d + w12 * xy2_d + w22 * yy_d])  # (6, N)
+        w2 = (src_nh @ H_n[2]) ** 2
+        w2 = np.maximum(w2, 1e-12 * w2.max())  # a pair sent to infinity has weight 0 anyway
+        u = 1.0 / w2
+        coef = u * coef_dlt  # (6, N)
         blocks = (np.asarray(masks, dtype=float)[:, None, :] * coef) @ ss  # (K, 6, 9)
         M = (blocks[:, _DLT_COEF, _DLT_SS] * _DLT_SIGN).reshape(-1, 9, 9)
         vals, vecs = np.linalg.eigh(M)

@@ -35,9 +35,9 @@ NumPy's per-call overhead (1-3 us a call), not the arithmetic, is most of the co
   4096 nodes over ``x = r^2 / (2 sigma_max^2)`` in ``[0, k^2 / 2]``, linearly interpolated: a
   gather and a multiply-add instead of erfc, exp and a dozen ufuncs; the error is below 2e-7
   of the loss's cap and 1e-5 for the weights, far below what changes a ranking or a fit.
-* **The weighted DLT** (the Sampson-weighted refit of notes 1.8, eq. 37-41, with the weights of
-  Hartley & Zisserman 4.2.6, :func:`_make_refit`): the 9 x 9 normal matrices of all weight
-  vectors from one ``(K, 6, N) @ (N, 9)`` product, and the smallest eigenvector by inverse
+* **The weighted DLT** (the DLT of notes 1.8, eq. 37-41, re-weighted for the transfer error,
+  :func:`_make_refit`): the 9 x 9 normal matrices of all weight vectors from one
+  ``(K, 6, N) @ (N, 9)`` product, and the smallest eigenvector by inverse
   iteration from the current model (:func:`_smallest_eigenvectors`: LAPACK Cholesky and
   triangular solves for one matrix, a batched inverse for several), with ``eigh`` as the
   fallback when a matrix is not numerically positive definite (``numpy.linalg.eigh`` costs
@@ -331,65 +331,32 @@ def _smallest_eigenvectors(M, h, steps=4):
     return V[keep & (norm2 > 0)]
 
 
-def _make_refit(S, D, gamma):
+def _make_refit(S, D):
     """The weighted DLT of the local optimisation and the final fit, ``refit(weights (K, N),
     h (9,)) -> H (K', 9)`` (unit norm; failed fits dropped).
 
-    Sampson-weighted and iteratively re-weighted, as ``ransac._homography_problem`` explains:
-    the algebraic residual ``e_i = A_i h`` of a pair (notes eq. 38-39) is weighted by
-    ``(J_i J_i^T)^-1`` with ``J_i = de_i / d(x, y, x', y')`` at the current ``h``, so the
-    weighted algebraic error is the first-order geometric error with noise in both images
-    (Hartley & Zisserman 4.2.6). In normalised coordinates ``J_i J_i^T = A A^T + gamma w^2 I``
-    up to a common factor (``A`` the 2 x 2 derivative in the source, ``w`` the third coordinate
-    of the mapped source). For the same pixel noise in both images the chain rule gives
-    ``gamma = (t_dst / t_src)^2`` (``t`` the normalised units per pixel); the loop passes the
-    inverse, ``(t_src / t_dst)^2``, as ``ransac._homography_problem`` does (which scales the
-    derivatives by pixels per unit): that is the exact Sampson weighting for noise whose
-    standard deviation in each image is proportional to the square of that image's point
-    spread. It measured more accurate than the chain rule's (val RMS, 15 benchmark pairs x 100
-    seeds: sum of the per-pair means 35.86 px against 35.97 px; the chain rule's loses on
-    LePoint1, 4.00 -> 4.06, and LePoint3, 5.03 -> 5.10, and wins by at most 0.017 px, LePoint2
-    and WhiteBoard), so it is kept. The normal
-    matrix ``sum_i A_i^T W_i A_i`` has 3 x 3 blocks ``sum_i c_i s_i s_i^T`` for six weights
-    ``c_i`` per pair (``s_i`` the homogeneous source): one product for all weight vectors; its
-    smallest eigenvector is the fit (:func:`_smallest_eigenvectors`).
+    Iteratively re-weighted for the transfer error, as ``ransac._homography_problem`` explains:
+    the algebraic residual of a pair (notes 1.8, eq. 38-39) is ``w_i`` times its transfer error
+    ``dst_i - H(src_i)``, ``w_i`` the third coordinate of ``H s_i``, so weighting it by
+    ``1 / w_i^2`` at the current ``h`` minimises (to first order in the change of ``h``) the
+    one-sided transfer error that the threshold, the MAGSAC++ loss and ``findHomography``
+    measure (Hartley & Zisserman 4.2.6 with noise in ``dst`` only). The normal matrix
+    ``sum_i A_i^T A_i / w_i^2`` has 3 x 3 blocks ``sum_i c_i s_i s_i^T`` with six constants
+    per pair, ``c_i = (1, 0, 1, -x'_i, -y'_i, x'_i^2 + y'_i^2)`` (``s_i`` the homogeneous
+    source, the signs those of ``ransac._DLT_BLOCK_SIGN``), so one ``(K, 6, N) @ (N, 9)``
+    product gives the matrices of all weight vectors; the smallest eigenvector is the fit
+    (:func:`_smallest_eigenvectors`).
     """
     n = S.shape[1]
     ss = np.ascontiguousarray((S[:, None, :] * S[None, :, :]).reshape(9, n).T)  # s_i s_i^T: (N, 9)
-    # the six block weights c of a pair, (W11, W12, W22, W11 x' + W12 y', W12 x' + W22 y',
-    # W11 x'^2 + 2 W12 x' y' + W22 y'^2), are linear in (W11, W12, W22) = (j11, -j01, j00) / det:
-    # c = T @ (j00, j11, j01) / det, T (6, 3, N)
     x, y = D
-    # (rows 3 and 4 negated: the sign of their blocks in the normal matrix, ransac._DLT_BLOCK_SIGN)
-    T = np.zeros((6, 3, n))
-    T[0, 1], T[1, 2], T[2, 0] = 1.0, -1.0, 1.0
-    T[3, 1], T[3, 2] = -x, y
-    T[4, 0], T[4, 2] = -y, x
-    T[5, 0], T[5, 1], T[5, 2] = y * y, x * x, -2.0 * x * y
-    basis = np.stack([np.ones(n), S[0], S[1], x, y])  # (1, x, y, x', y') per pair
-    # (j00, j11, j01) from the squares and products of (a0, b0, a1, b1, w): one (3, 7) @ (7, N)
-    mix = np.array([[1.0, 1.0, 0, 0, 0, 0, gamma], [0, 0, 1.0, 1.0, 0, 0, gamma], [0, 0, 0, 0, 1.0, 1.0, 0]])
+    coef = np.stack([np.ones(n), np.zeros(n), np.ones(n), -x, -y, x * x + y * y])  # (6, N)
 
     def normal_matrices(weights, h):
-        h0, h1, _, h3, h4, _, h6, h7, h8 = h.tolist()
-        # rows a0, b0, a1, b1 (the derivative of the residual in the source, notes eq. 38-39 at
-        # the current H) and w (the third coordinate of H s_i), linear in (1, x, y, x', y')
-        abw = np.array([[h0, 0.0, 0.0, -h6, 0.0], [h1, 0.0, 0.0, -h7, 0.0], [h3, 0.0, 0.0, 0.0, -h6],
-                        [h4, 0.0, 0.0, 0.0, -h7], [h8, h6, h7, 0.0, 0.0]]) @ basis
-        X = np.empty((7, n))
-        np.multiply(abw[:4], abw[:4], out=X[:4])
-        np.multiply(abw[:2], abw[2:4], out=X[4:6])
-        np.multiply(abw[4], abw[4], out=X[6])
-        J = mix @ X  # (j00, j11, j01) of J J^T
-        det = J[0] * J[1]
-        det -= J[2] * J[2]
-        dmin, dmax = det.min(), det.max()
-        if dmax > 0 and dmin > 1e-12 * dmax:  # (NaN fails both: plain DLT then)
-            J /= det
-        else:
-            J[0], J[1], J[2] = 1.0, 1.0, 0.0
-        coef = (T * J).sum(axis=1)  # (6, N)
-        blocks = (weights[:, None, :] * coef) @ ss  # (K, 6, 9)
+        w = np.dot(h[6:], S)  # third coordinate of H s_i
+        w *= w
+        np.maximum(w, 1e-12 * w.max(), out=w)  # (a pair sent to infinity has weight 0 anyway)
+        blocks = ((weights / w)[:, None, :] * coef) @ ss  # (K, 6, 9)
         return blocks.reshape(len(weights), 54)[:, _M_INDEX].reshape(-1, 9, 9)
 
     def refit(weights, h):
@@ -449,10 +416,7 @@ def _homography_ransac(src, dst, threshold, confidence, seed, max_iterations, mi
     lut = _tables()
     per_r2 = lut["per_x"] * 0.5 / thr2  # x = r^2 / (2 sigma_max^2), sigma_max = the threshold
     loss_tab, loss_slope, wl_tab, wl_slope = lut["loss"], lut["loss_slope"], lut["w_loss"], lut["w_loss_slope"]
-    # the Sampson weights' ratio of the images' pixel scales (see _make_refit: the inverse of the
-    # chain rule's, measured more accurate): as in ransac._homography_problem, whose refits
-    # these reproduce
-    refit = _make_refit(S, D, (t_s / t_d) ** 2)
+    refit = _make_refit(S, D)
     rng = np.random.default_rng(seed)
 
     def loss_sum(r2):
