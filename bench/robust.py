@@ -37,7 +37,16 @@ in an environment with numpy, scipy and opencv-python-headless::
 
     /tmp/benchvenv/bin/python bench/robust.py            # or: make a venv, pip install opencv-python-headless
 
-Options: ``--repeat N`` (timing repeats, default 3), ``--only homography|fundamental|essential|pnp``.
+``gt-fit`` of the synthetic rows is the least squares on the true inliers started from the
+truth: the Sampson-weighted 8-point fit for F, ``refine_essential`` for E, ``refine_pose`` for
+PnP. One synthetic scene's error moves by tens of percent with its noise draw (MAGSAC beats
+even the gt-fit on about a third of them), so after the table the F, E and PnP errors are
+also summarised over ``--scenes`` scenes per outlier level (accuracy only, one run each): the
+mean errors, the scenes where ours is at least as accurate, and the geometric mean of ours /
+MAGSAC with its paired 95 % interval.
+
+Options: ``--repeat N`` (timing repeats, default 3), ``--only homography|fundamental|essential|pnp``,
+``--scenes N`` (default 30; 0 skips the summary).
 """
 
 # ruff: noqa: B023  (the closures below are timed inside the loop iteration that defines them)
@@ -61,8 +70,18 @@ import cv2  # noqa: E402
 
 from solver import synthetic  # noqa: E402
 from solver.camera import Camera  # noqa: E402
+from solver.essential import (  # noqa: E402
+    cheirality_counts,
+    decompose_essential,
+    essential_from_pose,
+    normalized_coordinates,
+    refine_essential,
+)
+from solver.fundamental import enforce_rank2, fundamental_design_matrix, fundamental_from_pose  # noqa: E402
 from solver.errors import SolverError  # noqa: E402
 from solver.homography import fit_homography, transfer_error  # noqa: E402
+from solver.linalg import hartley_normalization, homogeneous  # noqa: E402
+from solver.pnp import refine_pose  # noqa: E402
 from solver.ransac import ransac_fundamental, ransac_homography, ransac_pnp, ransac_relative_pose  # noqa: E402
 from solver.so3 import rotation_angle_deg  # noqa: E402
 
@@ -90,7 +109,9 @@ HEADER = (f"{'problem':<12} {'dataset':<16} {'thr':>4} {'metric':<14} {'ours':>9
           f"{'gt-fit':>7} {'err o/M':>8} {'inl o/M/R':>13} {'ms ours':>8} {'ms MAG':>7} {'ms RAN':>7} {'t o/M':>6}")
 
 
-def row(problem, dataset, thr, metric, errs, inliers, times, floor=np.nan):
+def row(problem, dataset, thr, metric, errs, inliers, times, floor=np.nan, show=True):
+    """Print one table row (unless ``show`` is false); returns (error ratio ours / MAGSAC, time
+    ratio, gt-fit, error ours, error MAGSAC)."""
     e_o, e_m, e_r = errs
 
     def fmt(v, w):
@@ -98,10 +119,11 @@ def row(problem, dataset, thr, metric, errs, inliers, times, floor=np.nan):
 
     ratio = e_o / e_m if np.isfinite(e_o) and np.isfinite(e_m) and e_m > 0 else np.nan
     inl = "/".join(str(int(i)) for i in inliers)
-    print(f"{problem:<12} {dataset:<16} {thr:>4g} {metric:<14} {fmt(e_o, 9)} {fmt(e_m, 9)} {fmt(e_r, 9)} "
-          f"{fmt(floor, 7)} {fmt(ratio, 8)} {inl:>13} {times[0] * 1e3:>8.2f} {times[1] * 1e3:>7.2f} "
-          f"{times[2] * 1e3:>7.2f} {times[0] / times[1]:>6.2f}", flush=True)
-    return ratio, times[0] / times[1], floor
+    if show:
+        print(f"{problem:<12} {dataset:<16} {thr:>4g} {metric:<14} {fmt(e_o, 9)} {fmt(e_m, 9)} {fmt(e_r, 9)} "
+              f"{fmt(floor, 7)} {fmt(ratio, 8)} {inl:>13} {times[0] * 1e3:>8.2f} {times[1] * 1e3:>7.2f} "
+              f"{times[2] * 1e3:>7.2f} {times[0] / times[1]:>6.2f}", flush=True)
+    return ratio, times[0] / times[1], floor, e_o, e_m
 
 
 # ------------------------------------------------------------------------------------------------
@@ -165,7 +187,33 @@ def epipolar_rms(F, clean):
     return float(np.sqrt(np.mean(d**2)))
 
 
-def fundamental_rows(repeat, threshold=1.0, n=300, seeds=(0, 1, 2)):
+def sampson_fit_fundamental(x1, x2, F, iterations=10):
+    """The gt-fit of the F rows: the 8-point fit (Hartley-normalised) with each pair's row
+    divided by its Sampson denominator at the current ``F``, iterated from ``F`` (the truth),
+    rank 2 imposed: the Sampson least squares that the robust estimators' final fits approach."""
+    n1, T1 = hartley_normalization(x1)
+    n2, T2 = hartley_normalization(x2)
+    A = fundamental_design_matrix(n1, n2)
+    h1, h2 = homogeneous(x1), homogeneous(x2)
+    for _ in range(iterations):
+        Fx1, Ftx2 = h1 @ F.T, h2 @ F
+        den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
+        F_n = enforce_rank2(np.linalg.svd(A / np.sqrt(den)[:, None])[2][-1].reshape(3, 3))
+        F = T2.T @ F_n @ T1
+        F = F / np.linalg.norm(F)
+    return F
+
+
+def true_inlier_pose(E_true, x1, x2, K):
+    """The gt-fit of the E rows: the Sampson least squares over essential matrices
+    (``refine_essential``) on the true inliers, started from the truth, and the decomposition
+    that puts them in front of both cameras."""
+    E = refine_essential(E_true, x1, x2, K, K, max_iterations=50)
+    y1, y2 = normalized_coordinates(x1, K), normalized_coordinates(x2, K)
+    return max(decompose_essential(E), key=lambda pose: cheirality_counts(pose[0], pose[1], y1, y2)[0])
+
+
+def fundamental_rows(repeat, threshold=1.0, n=300, seeds=(0, 1, 2), show=True):
     ratios = []
     for outliers in (0.3, 0.5):
         for seed in seeds:
@@ -180,8 +228,10 @@ def fundamental_rows(repeat, threshold=1.0, n=300, seeds=(0, 1, 2)):
                 times.append(t)
             errs = [epipolar_rms(r[0], clean) if r is not None else np.nan for r in res]
             inliers = [r[1].sum() if r is not None else 0 for r in res]
+            F_true = fundamental_from_pose(cams[0].K, cams[1].K, *true_relative_pose(cams))
+            floor = epipolar_rms(sampson_fit_fundamental(x[0][good], x[1][good], F_true), clean)
             ratios.append(row("fundamental", f"{int(outliers * 100)}% out s{seed}", threshold, "epi RMS px",
-                              errs, inliers, times))
+                              errs, inliers, times, floor, show))
     return ratios
 
 
@@ -199,7 +249,7 @@ def pose_errors(R, t, R0, t0):
     return float(rotation_angle_deg(R, R0) + np.degrees(np.arccos(np.clip(t @ t0, -1.0, 1.0))))
 
 
-def essential_rows(repeat, threshold=1.0, n=300, seeds=(0, 1, 2)):
+def essential_rows(repeat, threshold=1.0, n=300, seeds=(0, 1, 2), show=True):
     ratios = []
     for outliers in (0.3, 0.5):
         for seed in seeds:
@@ -220,12 +270,13 @@ def essential_rows(repeat, threshold=1.0, n=300, seeds=(0, 1, 2)):
                 times.append(t)
             errs = [pose_errors(r[0], r[1], R0, t0) if r is not None else np.nan for r in res]
             inliers = [r[2].sum() if r is not None else 0 for r in res]
+            floor = pose_errors(*true_inlier_pose(essential_from_pose(R0, t0), x[0][good], x[1][good], K), R0, t0)
             ratios.append(row("essential", f"{int(outliers * 100)}% out s{seed}", threshold, "rot+t deg",
-                              errs, inliers, times))
+                              errs, inliers, times, floor, show))
     return ratios
 
 
-def pnp_rows(repeat, threshold=2.0, n=200, seeds=(0, 1, 2)):
+def pnp_rows(repeat, threshold=2.0, n=200, seeds=(0, 1, 2), show=True):
     ratios = []
     for outliers in (0.3, 0.5):
         for seed in seeds:
@@ -266,8 +317,10 @@ def pnp_rows(repeat, threshold=2.0, n=200, seeds=(0, 1, 2)):
                 times.append(t)
             errs = [err(r[0], r[1]) if r is not None else np.nan for r in res]
             inliers = [r[2].sum() if r is not None else 0 for r in res]
+            # gt-fit: the reprojection least squares on the true inliers, from the true pose
+            floor = err(*refine_pose(cam.R, cam.t, X[good], xs[good], K, iterations=50))
             ratios.append(row("pnp", f"{int(outliers * 100)}% out s{seed}", threshold, "rot+C deg",
-                              errs, inliers, times))
+                              errs, inliers, times, floor, show))
     return ratios
 
 
@@ -276,6 +329,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--only", choices=["homography", "fundamental", "essential", "pnp"])
+    parser.add_argument("--scenes", type=int, default=30,
+                        help="synthetic scenes per outlier level for the accuracy-only summary (0: none)")
     args = parser.parse_args()
     print(f"OpenCV {cv2.__version__}, NumPy {np.__version__}; confidence {CONFIDENCE}, max {MAX_ITERS} iterations; "
           f"best of {args.repeat} runs")
@@ -300,6 +355,35 @@ def main():
             ok = fin & np.isfinite(r[:, 2])
             print(f"{'':<12} where a 3 px model exists ({int(ok.sum())} rows): error ours/MAGSAC median "
                   f"{np.median(err[ok]):.3f}, worst {np.max(err[ok]):.3f}, <= 1.0 on {int((err[ok] <= 1.0).sum())}")
+
+    if args.scenes > 0:
+        scenes_summary(sections, args)
+
+
+def scenes_summary(sections, args):
+    """Accuracy over many synthetic scenes: one scene's error ratio moves by tens of percent
+    with the noise draw (even the gt-fit, least squares on the true inliers, is beaten by
+    MAGSAC on a third of the scenes), so the rows above alone cannot say which estimator is
+    more accurate. Per problem and outlier level: the mean errors, how many scenes ours is at
+    least as accurate, and the geometric mean of ours / MAGSAC with its 95 % interval (paired
+    over the scenes; below 1: ours more accurate)."""
+    print(f"\naccuracy over {args.scenes} scenes per outlier level (scene seeds 0-{args.scenes - 1}; one run each):")
+    print(f"{'problem':<12} {'outliers':>8} {'ours':>7} {'MAGSAC':>7} {'gt-fit':>7} {'ours<=M':>8} "
+          f"{'geo-mean o/M':>13} {'95 % interval':>15}")
+    for name in ("fundamental", "essential", "pnp"):
+        if args.only not in (None, name):
+            continue
+        r = np.array(sections[name](1, seeds=range(args.scenes), show=False), dtype=float)
+        for level, part in zip(("30 %", "50 %"), (r[: args.scenes], r[args.scenes:]), strict=True):
+            floor, e_o, e_m = part[:, 2], part[:, 3], part[:, 4]
+            ok = np.isfinite(e_o) & np.isfinite(e_m) & (e_m > 0) & (e_o > 0)
+            log_ratio = np.log(e_o[ok] / e_m[ok])
+            half = 1.96 * log_ratio.std(ddof=1) / np.sqrt(len(log_ratio))
+            mean = log_ratio.mean()
+            failed = f"  ({int((~ok).sum())} failed)" if (~ok).any() else ""
+            print(f"{name:<12} {level:>8} {np.mean(e_o[ok]):>7.4f} {np.mean(e_m[ok]):>7.4f} "
+                  f"{np.nanmean(floor[ok]):>7.4f} {int((e_o[ok] <= e_m[ok]).sum()):>4}/{int(ok.sum()):<3} "
+                  f"{np.exp(mean):>13.3f} {np.exp(mean - half):>7.3f}-{np.exp(mean + half):.3f}{failed}", flush=True)
 
 
 if __name__ == "__main__":
