@@ -5,7 +5,8 @@ models and inliers for the same seed, on real putative matches); each kernel aga
 function it re-implements: the component-major 4-point solver against
 ``homography_4point_batch``, the sampler against ``draw_samples`` (same samples, same
 generator state), the MAGSAC++ table against ``_sigma_terms``, the inverse iteration against
-``numpy.linalg.eigh``, the preview cut against SciPy's binomial quantile.
+``numpy.linalg.eigh``, the preview cut against SciPy's binomial quantile; and the final fit
+against the plain DLT on a synthetic scene with known H (it minimises the transfer error).
 """
 
 import numpy as np
@@ -168,3 +169,33 @@ def test_preview_cut_is_the_binomial_quantile():
     for ratio in (0.05, 0.1, 0.258, 0.5, 0.9, 0.99):
         assert _preview_cut(ratio, 32) == int(binom.ppf(0.003, 32, ratio))
     assert _preview_cut(0.0, 32) == 0 and _preview_cut(1.0, 32) == 32
+
+
+def test_final_fit_minimises_the_transfer_error():
+    """The refit weights each pair's DLT residual by 1 / w^2, which turns it into the transfer
+    error in ``dst``: with noise in ``dst`` only (1 px) and a strongly projective H (w varies by
+    3x over the image) the result has a lower summed squared transfer error on the true
+    inliers than the plain DLT of the same pairs (the objective), and lies closer to the
+    true H on the noise-free points (over 5 scenes)."""
+    from solver.homography import fit_homography
+
+    H_true = np.array([[1.1, 0.2, 30.0], [-0.1, 0.9, 10.0], [1.2e-3, 6e-4, 1.0]])
+    ours_err, dlt_err = [], []
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        src = rng.uniform(0, 1000, (150, 2))
+        exact = apply_homography(H_true, src)
+        dst = exact + rng.normal(scale=1.0, size=exact.shape)
+        bad = rng.permutation(150)[:30]
+        dst[bad] = rng.uniform(0, 1500, (30, 2))
+        good = np.ones(150, dtype=bool)
+        good[bad] = False
+        H, inliers = ransac_homography(src, dst, 3.0, seed=seed)
+        H_dlt = fit_homography(src[inliers], dst[inliers])
+        assert inliers[bad].sum() <= 2
+        assert (transfer_error(H, src[inliers], dst[inliers]) ** 2).sum() < (
+            transfer_error(H_dlt, src[inliers], dst[inliers]) ** 2).sum()
+        truth = rng.uniform(0, 1000, (200, 2))
+        ours_err.append(np.sqrt(np.mean(transfer_error(H, truth, apply_homography(H_true, truth)) ** 2)))
+        dlt_err.append(np.sqrt(np.mean(transfer_error(H_dlt, truth, apply_homography(H_true, truth)) ** 2)))
+    assert np.mean(ours_err) < np.mean(dlt_err), (ours_err, dlt_err)
