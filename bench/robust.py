@@ -77,12 +77,17 @@ from solver.essential import (  # noqa: E402
     normalized_coordinates,
     refine_essential,
 )
-from solver.fundamental import enforce_rank2, fundamental_design_matrix, fundamental_from_pose  # noqa: E402
+from solver.fundamental import fundamental_from_pose  # noqa: E402
 from solver.errors import SolverError  # noqa: E402
 from solver.homography import fit_homography, transfer_error  # noqa: E402
-from solver.linalg import hartley_normalization, homogeneous  # noqa: E402
 from solver.pnp import refine_pose  # noqa: E402
-from solver.ransac import ransac_fundamental, ransac_homography, ransac_pnp, ransac_relative_pose  # noqa: E402
+from solver.ransac import (  # noqa: E402
+    _fundamental_problem,
+    ransac_fundamental,
+    ransac_homography,
+    ransac_pnp,
+    ransac_relative_pose,
+)
 from solver.so3 import rotation_angle_deg  # noqa: E402
 
 SHARED = Path(os.environ.get("EPIPOLE_SHARED", ROOT.parent / "shared"))
@@ -188,19 +193,13 @@ def epipolar_rms(F, clean):
 
 
 def sampson_fit_fundamental(x1, x2, F, iterations=10):
-    """The gt-fit of the F rows: the 8-point fit (Hartley-normalised) with each pair's row
-    divided by its Sampson denominator at the current ``F``, iterated from ``F`` (the truth),
-    rank 2 imposed: the Sampson least squares that the robust estimators' final fits approach."""
-    n1, T1 = hartley_normalization(x1)
-    n2, T2 = hartley_normalization(x2)
-    A = fundamental_design_matrix(n1, n2)
-    h1, h2 = homogeneous(x1), homogeneous(x2)
+    """The gt-fit of the F rows: ``ransac_fundamental``'s own refit (the 8-point fit with each
+    pair's row divided by its Sampson denominator at the current ``F``, rank 2 imposed) on all
+    of ``x1, x2``, iterated from ``F`` (the truth)."""
+    refit = _fundamental_problem(x1, x2, "gt-fit").refit
+    everything = np.ones(len(x1), dtype=bool)
     for _ in range(iterations):
-        Fx1, Ftx2 = h1 @ F.T, h2 @ F
-        den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
-        F_n = enforce_rank2(np.linalg.svd(A / np.sqrt(den)[:, None])[2][-1].reshape(3, 3))
-        F = T2.T @ F_n @ T1
-        F = F / np.linalg.norm(F)
+        F = refit(everything, F)
     return F
 
 

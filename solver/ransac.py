@@ -57,8 +57,8 @@ low inlier ratios):
   stable. The least-squares fits are re-weighted so they minimise the geometric error the
   threshold is about, not the algebraic one: the DLT rows of a pair by ``1 / w^2`` (``w`` the
   third coordinate of the mapped source, which makes them the transfer error), the 8-point
-  rows by the Sampson denominator; the essential matrix and the pose are refined by Levenberg-Marquardt on the
-  Sampson / reprojection error itself. The returned inlier mask is the hard one (within
+  rows by the Sampson denominator; the essential matrix and the pose are refined by
+  Levenberg-Marquardt on the Sampson / reprojection error itself. The returned inlier mask is the hard one (within
   ``threshold``) of the final model.
 
 Errors: :class:`~.errors.NotEnoughData` below the minimal sample (or when no model has enough
