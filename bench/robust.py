@@ -219,12 +219,13 @@ def fundamental_rows(repeat, threshold=1.0, n=300, seeds=(0, 1, 2), show=True):
             cams, X, clean, x, good = two_view_problem(n, outliers, seed)
             t_o, ours = best_time(lambda: ransac_fundamental(x[0], x[1], threshold, CONFIDENCE, seed=0), repeat)
             res, times = [ours], [t_o]
-            for method in (cv2.USAC_MAGSAC, cv2.FM_RANSAC):
+            for method in (cv2.USAC_MAGSAC, cv2.FM_RANSAC)[: 2 if show else 1]:  # (the summary: MAGSAC only)
                 t, out = best_time(
                     lambda: cv2.findFundamentalMat(x[0], x[1], method, threshold, CONFIDENCE, MAX_ITERS), repeat)
                 ok = out is not None and out[0] is not None and out[0].shape == (3, 3)
                 res.append((out[0], out[1].ravel().astype(bool)) if ok else None)
                 times.append(t)
+            res, times = res + [None] * (3 - len(res)), times + [np.nan] * (3 - len(times))
             errs = [epipolar_rms(r[0], clean) if r is not None else np.nan for r in res]
             inliers = [r[1].sum() if r is not None else 0 for r in res]
             F_true = fundamental_from_pose(cams[0].K, cams[1].K, *true_relative_pose(cams))
@@ -257,7 +258,7 @@ def essential_rows(repeat, threshold=1.0, n=300, seeds=(0, 1, 2), show=True):
             R0, t0 = true_relative_pose(cams)
             t_o, ours = best_time(lambda: ransac_relative_pose(x[0], x[1], K, K, threshold, CONFIDENCE, seed=0), repeat)
             res, times = [ours], [t_o]
-            for method in (cv2.USAC_MAGSAC, cv2.RANSAC):
+            for method in (cv2.USAC_MAGSAC, cv2.RANSAC)[: 2 if show else 1]:
                 def opencv():
                     E, mask = cv2.findEssentialMat(x[0], x[1], K, method, CONFIDENCE, threshold, maxIters=MAX_ITERS)
                     if E is None or E.shape != (3, 3):
@@ -267,6 +268,7 @@ def essential_rows(repeat, threshold=1.0, n=300, seeds=(0, 1, 2), show=True):
                 t, out = best_time(opencv, repeat)
                 res.append(out)
                 times.append(t)
+            res, times = res + [None] * (3 - len(res)), times + [np.nan] * (3 - len(times))
             errs = [pose_errors(r[0], r[1], R0, t0) if r is not None else np.nan for r in res]
             inliers = [r[2].sum() if r is not None else 0 for r in res]
             floor = pose_errors(*true_inlier_pose(essential_from_pose(R0, t0), x[0][good], x[1][good], K), R0, t0)
@@ -310,10 +312,11 @@ def pnp_rows(repeat, threshold=2.0, n=200, seeds=(0, 1, 2), show=True):
                 mask[np.ravel(inl)] = True
                 return cv2.Rodrigues(rvec)[0], tvec.ravel(), mask
 
-            for usac in (True, False):
+            for usac in (True, False)[: 2 if show else 1]:
                 t, out = best_time(lambda: opencv(usac), repeat)
                 res.append(out)
                 times.append(t)
+            res, times = res + [None] * (3 - len(res)), times + [np.nan] * (3 - len(times))
             errs = [err(r[0], r[1]) if r is not None else np.nan for r in res]
             inliers = [r[2].sum() if r is not None else 0 for r in res]
             # gt-fit: the reprojection least squares on the true inliers, from the true pose
